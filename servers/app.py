@@ -1,0 +1,160 @@
+"""`NodriftServer`: an `MCPServer` with nodrift's roles, audit log and error mapping built in.
+
+Every nodrift server is a thin file of tool functions on top of this::
+
+    def build(config: ServerConfig) -> NodriftServer:
+        server = NodriftServer("cardstore", config, db="cards.db", agent_errors=(CardsError,))
+        store = CardStore(server.lab.db("cards.db"))
+
+        @server.tool(read_only=True)
+        async def card_get(card_id: str) -> Card:
+            "Read one card: all seven parts and its stage."
+            return store.get(card_id)
+
+        return server
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Any, TypeVar
+
+import mcp_types as types
+from mcp.server.auth.settings import AuthSettings
+from mcp.server.mcpserver import MCPServer
+
+from servers.audit import AuditLog
+from servers.enforce import Caller, RoleEnforcer
+from servers.errors import guard
+from servers.lab import Lab, open_lab
+from servers.roles import Manifest, load_manifest
+from servers.tokens import LabTokenVerifier, TokenStore
+
+F = TypeVar("F", bound=Callable[..., Any])
+
+
+@dataclass(frozen=True)
+class ServerConfig:
+    """How a server process is started: the lab, the manifest, and the fixed role (if any).
+
+    `role` is fixed for stdio and in-process use; leave it None for HTTP, where each request's
+    bearer token carries its role and arm.
+    """
+
+    lab: Lab
+    manifest: Manifest
+    role: str | None = None
+    arm: str | None = None
+
+    @classmethod
+    def create(
+        cls,
+        *,
+        lab: str | Path | None = None,
+        manifest: str | Path | Manifest | None = None,
+        role: str | None = None,
+        arm: str | None = None,
+    ) -> "ServerConfig":
+        """Open the lab and manifest and check the role and arm against the manifest."""
+        loaded = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
+        if role is not None:
+            loaded.role(role)
+        checked_arm = loaded.arm(arm)
+        return cls(lab=open_lab(lab), manifest=loaded, role=role, arm=checked_arm)
+
+
+class NodriftServer:
+    """One MCP server: role-filtered tools, an audit log in its database, mapped errors."""
+
+    def __init__(
+        self,
+        name: str,
+        config: ServerConfig,
+        *,
+        db: str,
+        agent_errors: tuple[type[BaseException], ...] = (),
+        instructions: str | None = None,
+    ):
+        self.name = name
+        self.config = config
+        self.lab = config.lab
+        self.manifest = config.manifest
+        self.fixed_role = config.role
+        self.fixed_arm = config.arm or config.manifest.default_arm
+        self.agent_errors = agent_errors
+        self.audit = AuditLog(self.lab.db(db))
+        self.tokens = TokenStore(self.lab.auth_db)
+        self.mcp = MCPServer(
+            name,
+            instructions=instructions,
+            middleware=[RoleEnforcer(self)],
+            token_verifier=LabTokenVerifier(self.tokens),
+            # Tokens are minted by `nodrift token create`, not by an OAuth server; the issuer URL
+            # is required by the SDK's settings model and names nothing real.
+            auth=AuthSettings(issuer_url="http://127.0.0.1", resource_server_url=None, validate_token_resource=False),
+        )
+        self._defined: set[str] = set()
+
+    # -- registration --------------------------------------------------------------------------
+
+    def tool(
+        self,
+        *,
+        read_only: bool = False,
+        destructive: bool = False,
+        idempotent: bool = False,
+        title: str | None = None,
+    ) -> Callable[[F], F]:
+        """Register a tool whose errors are mapped for the agent (see `servers.errors`)."""
+
+        def decorator(fn: F) -> F:
+            if not (fn.__doc__ or "").strip():
+                raise TypeError(f"tool {fn.__name__} needs a docstring: it is what the agent reads")
+            annotations = types.ToolAnnotations(
+                title=title,
+                read_only_hint=read_only,
+                destructive_hint=destructive if not read_only else False,
+                idempotent_hint=idempotent or read_only,
+                open_world_hint=False,
+            )
+            self.mcp.add_tool(guard(fn, self.agent_errors), name=fn.__name__, annotations=annotations)
+            self._defined.add(fn.__name__)
+            return fn
+
+        return decorator
+
+    # -- roles ---------------------------------------------------------------------------------
+
+    @property
+    def defined_tools(self) -> set[str]:
+        return set(self._defined)
+
+    def check_manifest(self) -> None:
+        """Start-up check: every tool the manifest names for this server exists."""
+        self.manifest.check_tools({self.name: self.defined_tools})
+
+    def allowed_tools(self, caller: Caller) -> frozenset[str]:
+        return self.manifest.allowed(caller.role, caller.arm, self.name, self._defined)
+
+    def refusal_reason(self, caller: Caller | None, tool: str) -> str | None:
+        """Why `caller` may not call `tool`, or None when it may."""
+        if caller is None:
+            return ("no role: this request carries no identity. Over HTTP send `Authorization: Bearer <token>` "
+                    "with a token from `nodrift token create --role ROLE`.")
+        if caller.role not in self.manifest.roles:
+            return f"role {caller.role!r} is not in the role manifest; ask the operator for a valid token"
+        if caller.arm not in self.manifest.arms:
+            return f"arm {caller.arm!r} is not in the role manifest; ask the operator for a valid token"
+        if tool not in self._defined:
+            return None  # the SDK answers "Unknown tool" itself
+        allowed = self.allowed_tools(caller)
+        if tool in allowed:
+            return None
+        if self.name in self.manifest.arms[caller.arm].deny_servers:
+            return (f"tool {tool!r} is refused: in arm {caller.arm!r} no role may call the {self.name} server "
+                    f"(role {caller.role!r}).")
+        listing = ", ".join(sorted(allowed)) or "none on this server"
+        return (f"tool {tool!r} is not in the manifest of role {caller.role!r} (arm {caller.arm!r}), so this "
+                f"server refuses it. Tools this role may call here: {listing}.")

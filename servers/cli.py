@@ -1,0 +1,197 @@
+"""The `nodrift` command line."""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import sys
+import tempfile
+from collections.abc import Sequence
+
+from servers import catalog
+from servers.app import NodriftServer, ServerConfig
+from servers.audit import read_lab_audit
+from servers.lab import LabError, open_lab
+from servers.roles import ManifestError, load_manifest
+from servers.tokens import TokenError, TokenStore
+from servers.transports import TransportError, configure_logging, run_http, run_stdio, stdout_to_stderr
+
+SERVER_DBS = {"cardstore": "cards.db", "kkanbu": "kkanbu.db", "navlab": "navlab.db"}
+USER_ERRORS = (LabError, ManifestError, TokenError, TransportError)
+
+
+class CliError(Exception):
+    """A command-line mistake with a message for the user."""
+
+
+def build_server(name: str, config: ServerConfig) -> NodriftServer:
+    """Build server `name` and check the manifest against the tools it defines."""
+    try:
+        build = catalog.builder(name)
+    except KeyError as exc:
+        raise CliError(exc.args[0]) from None
+    except ImportError as exc:
+        raise CliError(f"server {name!r} cannot be loaded: {exc}") from None
+    server = build(config)
+    server.check_manifest()
+    return server
+
+
+def defined_tools(manifest) -> dict[str, set[str]]:
+    """Every server's tool names, from servers built on a throwaway lab."""
+    with tempfile.TemporaryDirectory(prefix="nodrift-roles-") as tmp:
+        config = ServerConfig(lab=open_lab(tmp), manifest=manifest)
+        tools = {}
+        for name in catalog.available():
+            try:
+                tools[name] = catalog.builder(name)(config).defined_tools
+            except ImportError:
+                continue
+        return tools
+
+
+# -- commands ------------------------------------------------------------------------------------
+
+
+def cmd_serve(args: argparse.Namespace) -> int:
+    configure_logging(args.log_level)
+    role = args.role or os.environ.get("NODRIFT_ROLE")
+    if args.transport == "stdio" and not role:
+        raise CliError("over stdio the role is fixed by the command line: pass --role ROLE (or set NODRIFT_ROLE)")
+    if args.transport == "http" and args.role:
+        raise CliError("over HTTP each request's bearer token carries its role and arm: drop --role and "
+                       "create tokens with `nodrift token create --role ROLE`")
+    if args.transport == "http":
+        role = None
+    # Imports of the server's libraries may print (MuJoCo's mjx does): keep stdout clean.
+    with stdout_to_stderr():
+        config = ServerConfig.create(lab=args.lab, manifest=args.manifest, role=role, arm=args.arm)
+        server = build_server(args.server, config)
+    if args.transport == "stdio":
+        run_stdio(server)
+    else:
+        run_http(server, args.host, args.port)
+    return 0
+
+
+def cmd_token(args: argparse.Namespace) -> int:
+    lab = open_lab(args.lab)
+    store = TokenStore(lab.auth_db)
+    if args.token_command == "create":
+        manifest = load_manifest(args.manifest)
+        manifest.role(args.role)
+        token, info = store.create(args.role, manifest.arm(args.arm))
+        print(token)
+        print(f"token {info.id}: role {info.role}, arm {info.arm}. Shown once; the lab keeps only its hash.",
+              file=sys.stderr)
+    elif args.token_command == "revoke":
+        info = store.revoke(args.token)
+        print(f"revoked token {info.id} (role {info.role}, arm {info.arm}) at {info.revoked}")
+    else:
+        for info in store.list():
+            state = f"revoked {info.revoked}" if info.revoked else "active"
+            print(f"{info.id}  {info.role:<28} {info.arm:<16} {info.created}  {state}")
+    return 0
+
+
+def cmd_audit(args: argparse.Namespace) -> int:
+    lab = open_lab(args.lab)
+    rows = read_lab_audit(sorted(lab.root.glob("*.db")), role=args.role, tool=args.tool, since=args.since,
+                          outcome=args.outcome, limit=args.limit)
+    if args.json:
+        print(json.dumps([r.model_dump() for r in rows], indent=1))
+        return 0
+    for r in rows:
+        line = f"{r.ts}  {r.server:<9} {r.role:<28} {r.arm:<15} {r.tool:<28} {r.outcome:<8} {r.duration_ms:8.1f} ms"
+        if r.error:
+            line += f"  {r.error[:120]}"
+        print(line)
+    print(f"{len(rows)} rows", file=sys.stderr)
+    return 0
+
+
+def cmd_roles(args: argparse.Namespace) -> int:
+    manifest = load_manifest(args.manifest)
+    arm = manifest.arm(args.arm)
+    tools = defined_tools(manifest)
+    manifest.check_tools(tools)
+    roles = sorted(manifest.roles)
+    print(f"arm: {arm}   (manifest {manifest.source})")
+    for i, role in enumerate(roles, 1):
+        print(f"  [{i}] {role}: {manifest.roles[role].purpose}")
+    header = " ".join(f"{i:>2}" for i in range(1, len(roles) + 1))
+    for server in sorted(tools):
+        width = max([len(t) for t in tools[server]] + [len(server) + 2])
+        print(f"\n{server:<{width}}  {header}")
+        allowed = {role: manifest.allowed(role, arm, server, tools[server]) for role in roles}
+        for tool in sorted(tools[server]):
+            marks = " ".join(f"{'x' if tool in allowed[role] else '.':>2}" for role in roles)
+            print(f"{tool:<{width}}  {marks}")
+    return 0
+
+
+# -- parser --------------------------------------------------------------------------------------
+
+
+def parser() -> argparse.ArgumentParser:
+    p = argparse.ArgumentParser(prog="nodrift", description="MCP servers for research loops that stay honest.")
+    p.add_argument("--manifest", help="role manifest (default: $NODRIFT_MANIFEST or the packaged roles.toml)")
+    sub = p.add_subparsers(dest="command", required=True)
+
+    def lab_arg(sp: argparse.ArgumentParser) -> None:
+        sp.add_argument("--lab", help="lab directory (default: $NODRIFT_LAB or ./lab)")
+
+    serve = sub.add_parser("serve", help="start one MCP server")
+    serve.add_argument("server", choices=catalog.available())
+    serve.add_argument("--role", help="the caller's role (stdio; default $NODRIFT_ROLE)")
+    serve.add_argument("--arm", help="with-kkanbu or without-kkanbu (default: the manifest's default arm)")
+    lab_arg(serve)
+    serve.add_argument("--transport", choices=["stdio", "http"], default="stdio")
+    serve.add_argument("--host", default="127.0.0.1")
+    serve.add_argument("--port", type=int, default=8765)
+    serve.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    serve.set_defaults(func=cmd_serve)
+
+    token = sub.add_parser("token", help="bearer tokens for HTTP")
+    tsub = token.add_subparsers(dest="token_command", required=True)
+    create = tsub.add_parser("create", help="print a new token bound to a role and arm (shown once)")
+    create.add_argument("--role", required=True)
+    create.add_argument("--arm")
+    lab_arg(create)
+    revoke = tsub.add_parser("revoke", help="revoke a token (by the token or its id)")
+    revoke.add_argument("token")
+    lab_arg(revoke)
+    lst = tsub.add_parser("list", help="list tokens (ids, roles, arms; never the tokens)")
+    lab_arg(lst)
+    token.set_defaults(func=cmd_token)
+
+    audit = sub.add_parser("audit", help="read the audit log of every server in the lab")
+    lab_arg(audit)
+    audit.add_argument("--role")
+    audit.add_argument("--tool")
+    audit.add_argument("--outcome", choices=["ok", "error", "refused", "crash"])
+    audit.add_argument("--since", help="ISO time, e.g. 2026-12-01 or 2026-12-01T10:00")
+    audit.add_argument("--limit", type=int, default=1000)
+    audit.add_argument("--json", action="store_true")
+    audit.set_defaults(func=cmd_audit)
+
+    roles = sub.add_parser("roles", help="print the role x tool table")
+    roles.add_argument("--arm")
+    roles.set_defaults(func=cmd_roles)
+    return p
+
+
+def main(argv: Sequence[str] | None = None) -> int:
+    args = parser().parse_args(argv)
+    try:
+        return args.func(args)
+    except (CliError, *USER_ERRORS) as exc:
+        print(f"nodrift: error: {exc}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

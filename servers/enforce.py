@@ -1,0 +1,132 @@
+"""Role enforcement on the server: one middleware for every transport and both protocol eras.
+
+- `tools/list` shows only the caller's tools.
+- `tools/call` of a tool outside the caller's role is refused with an error naming the role.
+- Every `tools/call`, allowed or refused, is written to the audit log.
+
+The caller's role is fixed by the process for stdio and in-process use; over HTTP it comes from
+the bearer token the request carried (never from a header the client can set).
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass
+from typing import TYPE_CHECKING, Any
+
+import mcp_types as types
+from mcp.server.auth.middleware.auth_context import get_access_token
+from mcp.server.context import CallNext, HandlerResult, ServerRequestContext
+
+from servers.errors import current_call
+from servers.tokens import identity_from_scopes
+
+if TYPE_CHECKING:
+    from servers.app import NodriftServer
+
+
+@dataclass(frozen=True)
+class Caller:
+    role: str
+    arm: str
+    client: str | None = None
+    session: str | None = None
+
+
+def _client_name(ctx: ServerRequestContext[Any, Any]) -> str | None:
+    params = getattr(ctx.session, "client_params", None)
+    info = getattr(params, "client_info", None) if params else None
+    if info is not None:
+        return f"{info.name}/{info.version}" if getattr(info, "version", None) else info.name
+    return None
+
+
+def _session_id(ctx: ServerRequestContext[Any, Any]) -> str | None:
+    request = ctx.request
+    headers = getattr(request, "headers", None)
+    if headers is not None:
+        return headers.get("mcp-session-id")
+    return None
+
+
+def _result_error(result: HandlerResult) -> str | None:
+    """The error text of a `tools/call` result, or None when it succeeded."""
+    if isinstance(result, types.CallToolResult):
+        if not result.is_error:
+            return None
+        return " ".join(c.text for c in result.content if isinstance(c, types.TextContent)) or "error"
+    if isinstance(result, dict) and result.get("isError"):
+        texts = [c.get("text", "") for c in result.get("content", []) if isinstance(c, dict)]
+        return " ".join(t for t in texts if t) or "error"
+    return None
+
+
+def refusal(result_text: str) -> types.CallToolResult:
+    return types.CallToolResult(content=[types.TextContent(type="text", text=result_text)], is_error=True)
+
+
+class RoleEnforcer:
+    """`ServerMiddleware` that filters and refuses by role and audits every tool call."""
+
+    def __init__(self, server: "NodriftServer"):
+        self.server = server
+
+    def caller(self, ctx: ServerRequestContext[Any, Any]) -> Caller | None:
+        token = get_access_token()
+        if token is not None:
+            identity = identity_from_scopes(token.scopes)
+            if identity is None:
+                return None
+            role, arm = identity
+            return Caller(role, arm, client=token.client_id, session=_session_id(ctx))
+        if self.server.fixed_role is None:
+            return None
+        return Caller(self.server.fixed_role, self.server.fixed_arm, client=_client_name(ctx), session=_session_id(ctx))
+
+    async def __call__(self, ctx: ServerRequestContext[Any, Any], call_next: CallNext) -> HandlerResult:
+        if ctx.method == "tools/list":
+            return self._filter_list(ctx, await call_next(ctx))
+        if ctx.method == "tools/call":
+            return await self._call(ctx, call_next)
+        return await call_next(ctx)
+
+    def _filter_list(self, ctx: ServerRequestContext[Any, Any], result: HandlerResult) -> HandlerResult:
+        caller = self.caller(ctx)
+        allowed = self.server.allowed_tools(caller) if caller else frozenset()
+        if isinstance(result, dict):
+            result["tools"] = [t for t in result.get("tools", []) if t.get("name") in allowed]
+        elif isinstance(result, types.ListToolsResult):
+            result.tools = [t for t in result.tools if t.name in allowed]
+        return result
+
+    async def _call(self, ctx: ServerRequestContext[Any, Any], call_next: CallNext) -> HandlerResult:
+        params = ctx.params or {}
+        tool = str(params.get("name", ""))
+        arguments = params.get("arguments") or {}
+        caller = self.caller(ctx)
+        started = time.perf_counter()
+        record: dict[str, Any] = {}
+        audit = dict(tool=tool, arguments=arguments, role=caller.role if caller else "-",
+                     arm=caller.arm if caller else "-", client=caller.client if caller else None,
+                     session=caller.session if caller else None)
+
+        def write(outcome: str, error: str | None = None) -> None:
+            self.server.audit.record(server=self.server.name, outcome=outcome, error=error,
+                                     duration_ms=(time.perf_counter() - started) * 1000,
+                                     error_id=record.get("error_id"), traceback=record.get("traceback"), **audit)
+
+        message = self.server.refusal_reason(caller, tool)
+        if message is not None:
+            write("refused", message)
+            return refusal(message)
+        token = current_call.set(record)
+        try:
+            result = await call_next(ctx)
+        except BaseException as exc:
+            write("error", f"{type(exc).__name__}: {exc}")
+            raise
+        finally:
+            current_call.reset(token)
+        error = _result_error(result)
+        write("ok" if error is None else ("crash" if record.get("error_id") else "error"), error)
+        return result

@@ -1,0 +1,156 @@
+"""The role manifest (``prompts/roles.toml``): which tools each agent role may call.
+
+A role lists, per server, the tools it may call (``"*"`` means every tool of that server). An arm
+is a manifest switch that removes whole servers from every role (``without-kkanbu`` removes
+kkanbu). The manifest is validated with pydantic when a server starts, and tool names that no
+server defines are a start-up error naming them.
+"""
+
+from __future__ import annotations
+
+import os
+import tomllib
+from collections.abc import Mapping
+from functools import cached_property
+from pathlib import Path
+
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+DEFAULT_MANIFEST = Path(__file__).resolve().parent.parent / "prompts" / "roles.toml"
+ALL_TOOLS = "*"
+NAME_PATTERN = r"^[a-z][a-z0-9-]*$"
+
+
+class ManifestError(Exception):
+    """The role manifest is malformed or refers to something that does not exist."""
+
+
+class UnknownRoleError(ManifestError):
+    """A role or arm name that the manifest does not define."""
+
+
+class Role(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    purpose: str = Field(min_length=1)
+    prompt: str = Field(min_length=1, description="prompt file, relative to the manifest's folder")
+    tools: dict[str, list[str]] = Field(default_factory=dict, description="server -> tool names")
+
+    @field_validator("tools")
+    @classmethod
+    def _no_duplicates(cls, tools: dict[str, list[str]]) -> dict[str, list[str]]:
+        for server, names in tools.items():
+            dupes = sorted({n for n in names if names.count(n) > 1})
+            if dupes:
+                raise ValueError(f"server {server!r} lists {dupes} more than once")
+        return tools
+
+
+class Arm(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    description: str = Field(min_length=1)
+    deny_servers: list[str] = Field(default_factory=list, description="servers no role may call")
+
+
+class Manifest(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    default_arm: str
+    arms: dict[str, Arm] = Field(min_length=1)
+    roles: dict[str, Role] = Field(min_length=1)
+    source: Path | None = Field(default=None, exclude=True)
+
+    @field_validator("arms", "roles")
+    @classmethod
+    def _names(cls, items: dict) -> dict:
+        import re
+
+        bad = [name for name in items if not re.match(NAME_PATTERN, name)]
+        if bad:
+            raise ValueError(f"names must be lower-case words joined by '-', got {bad}")
+        return items
+
+    # -- queries -------------------------------------------------------------------------------
+
+    def role(self, name: str) -> Role:
+        if name not in self.roles:
+            raise UnknownRoleError(f"unknown role {name!r}; the manifest defines: {', '.join(sorted(self.roles))}")
+        return self.roles[name]
+
+    def arm(self, name: str | None) -> str:
+        """The arm's name (the default arm when `name` is None), checked."""
+        name = name or self.default_arm
+        if name not in self.arms:
+            raise UnknownRoleError(f"unknown arm {name!r}; the manifest defines: {', '.join(sorted(self.arms))}")
+        return name
+
+    def allowed(self, role: str, arm: str | None, server: str, defined: set[str]) -> frozenset[str]:
+        """The tools of `server` (out of `defined`) that `role` may call in `arm`."""
+        arm = self.arm(arm)
+        if server in self.arms[arm].deny_servers:
+            return frozenset()
+        names = self.role(role).tools.get(server, [])
+        if ALL_TOOLS in names:
+            return frozenset(defined)
+        return frozenset(names) & frozenset(defined)
+
+    def check_tools(self, defined: Mapping[str, set[str]]) -> None:
+        """Raise if the manifest names a server or tool that `defined` (server -> tools) lacks.
+
+        Only the servers present in `defined` are checked for tool names, so one server can
+        validate its own part at start-up.
+        """
+        from servers.catalog import available
+
+        known = set(available()) | set(defined)
+        problems = []
+        for role_name, role in sorted(self.roles.items()):
+            for server, names in sorted(role.tools.items()):
+                if server not in known:
+                    problems.append(f"role {role_name!r} names unknown server {server!r}")
+                    continue
+                if server not in defined:
+                    continue
+                unknown = sorted(n for n in names if n != ALL_TOOLS and n not in defined[server])
+                if unknown:
+                    problems.append(f"role {role_name!r}: server {server!r} defines no tool {', '.join(unknown)}")
+        for arm_name, arm in sorted(self.arms.items()):
+            for server in arm.deny_servers:
+                if server not in known:
+                    problems.append(f"arm {arm_name!r} denies unknown server {server!r}")
+        if problems:
+            where = f" in {self.source}" if self.source else ""
+            raise ManifestError(f"role manifest{where} is invalid: " + "; ".join(problems))
+
+    @cached_property
+    def prompt_dir(self) -> Path:
+        return self.source.parent if self.source else DEFAULT_MANIFEST.parent
+
+
+def manifest_path(path: str | os.PathLike | None = None) -> Path:
+    """`path`, else ``$NODRIFT_MANIFEST``, else the packaged ``prompts/roles.toml``."""
+    return Path(path or os.environ.get("NODRIFT_MANIFEST") or DEFAULT_MANIFEST)
+
+
+def load_manifest(path: str | os.PathLike | None = None) -> Manifest:
+    """Read and validate a role manifest; every problem is a `ManifestError` naming the file."""
+    source = manifest_path(path)
+    try:
+        data = tomllib.loads(source.read_text(encoding="utf-8"))
+    except FileNotFoundError:
+        raise ManifestError(f"role manifest {str(source)!r} does not exist") from None
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ManifestError(f"role manifest {str(source)!r} is not valid TOML: {exc}") from None
+    try:
+        manifest = Manifest.model_validate({**data, "source": source})
+    except ValidationError as exc:
+        details = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise ManifestError(f"role manifest {str(source)!r} is invalid: {details}") from None
+    if manifest.default_arm not in manifest.arms:
+        raise ManifestError(f"role manifest {str(source)!r}: default_arm {manifest.default_arm!r} is not an arm")
+    missing = [f"{name}: {role.prompt}" for name, role in sorted(manifest.roles.items())
+               if not (manifest.prompt_dir / role.prompt).is_file()]
+    if missing:
+        raise ManifestError(f"role manifest {str(source)!r} names prompt files that do not exist: {missing}")
+    return manifest
