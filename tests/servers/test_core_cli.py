@@ -1,0 +1,153 @@
+"""The command line's bad-input handling, the roles table, tokens and the audit reader."""
+
+from __future__ import annotations
+
+import json
+import shutil
+import socket
+import subprocess
+import sys
+
+import pytest
+
+from servers.roles import DEFAULT_MANIFEST, ManifestError, load_manifest
+from tests.servers.support import DEMO_MANIFEST, DEMO_SERVER, demo_cli, nodrift_cli
+
+SERVE = ("--manifest", str(DEMO_MANIFEST), "serve", "demo")
+
+
+def assert_fails(done: subprocess.CompletedProcess, *fragments: str) -> None:
+    assert done.returncode == 2, (done.returncode, done.stderr)
+    assert done.stdout == ""
+    for fragment in fragments:
+        assert fragment in done.stderr, done.stderr
+
+
+def test_unknown_role(lab):
+    assert_fails(demo_cli(*SERVE, "--role", "wizard", "--lab", str(lab)),
+                 "unknown role 'wizard'", "admin, reader, writer")
+
+
+def test_unknown_arm(lab):
+    assert_fails(demo_cli(*SERVE, "--role", "reader", "--arm", "sideways", "--lab", str(lab)),
+                 "unknown arm 'sideways'", "no-demo, plain")
+
+
+def test_stdio_without_a_role(lab):
+    assert_fails(demo_cli(*SERVE, "--lab", str(lab), env={"NODRIFT_ROLE": ""}), "pass --role ROLE")
+
+
+def test_malformed_manifest(tmp_path, lab):
+    bad = tmp_path / "roles.toml"
+    bad.write_text("default_arm = [unclosed\n")
+    assert_fails(demo_cli("--manifest", str(bad), "serve", "demo", "--role", "r", "--lab", str(lab)),
+                 "is not valid TOML")
+    bad.write_text('default_arm = "a"\n[arms.a]\ndescription = "x"\n[roles.r]\npurpose = "p"\n')
+    assert_fails(demo_cli("--manifest", str(bad), "serve", "demo", "--role", "r", "--lab", str(lab)),
+                 "roles.r.prompt: Field required")
+
+
+def test_manifest_naming_a_tool_no_server_defines(tmp_path, lab):
+    shutil.copy(DEMO_MANIFEST.parent / "demo_prompt.md", tmp_path)
+    bad = tmp_path / "roles.toml"
+    bad.write_text(DEMO_MANIFEST.read_text().replace('"demo_list"]', '"demo_list", "demo_teleport"]'))
+    assert_fails(demo_cli("--manifest", str(bad), "serve", "demo", "--role", "reader", "--lab", str(lab)),
+                 "defines no tool demo_teleport", "'reader'")
+
+
+def test_missing_lab_directory_is_created(tmp_path):
+    lab = tmp_path / "deep" / "new" / "lab"
+    done = demo_cli("--manifest", str(DEMO_MANIFEST), "token", "create", "--role", "reader", "--lab", str(lab))
+    assert done.returncode == 0, done.stderr
+    assert (lab / "auth.db").exists() and (lab / "workspaces").is_dir() and (lab / "runs").is_dir()
+
+
+def test_lab_that_is_not_writable(tmp_path):
+    lab = tmp_path / "locked"
+    lab.mkdir()
+    locked = subprocess.run(["chattr", "+i", str(lab)], capture_output=True).returncode == 0
+    if not locked:
+        lab.chmod(0o500)  # enough when not running as root
+    try:
+        assert_fails(demo_cli(*SERVE, "--role", "reader", "--lab", str(lab)), "is not writable", "--lab DIR")
+    finally:
+        if locked:
+            subprocess.run(["chattr", "-i", str(lab)])
+        lab.chmod(0o700)
+
+
+def test_lab_path_that_is_a_file(tmp_path):
+    path = tmp_path / "file"
+    path.write_text("x")
+    assert_fails(demo_cli(*SERVE, "--role", "reader", "--lab", str(path)), "is not a directory")
+
+
+def test_port_in_use(lab):
+    with socket.socket() as held:
+        held.bind(("127.0.0.1", 0))
+        held.listen(1)
+        port = held.getsockname()[1]
+        assert_fails(demo_cli(*SERVE, "--lab", str(lab), "--transport", "http", "--port", str(port)),
+                     f"port {port} on 127.0.0.1 is already in use", "--port N")
+
+
+def test_role_flag_over_http_is_refused(lab):
+    assert_fails(demo_cli(*SERVE, "--role", "reader", "--lab", str(lab), "--transport", "http"),
+                 "bearer token carries its role")
+
+
+def test_token_for_unknown_role(lab):
+    assert_fails(demo_cli("--manifest", str(DEMO_MANIFEST), "token", "create", "--role", "wizard",
+                          "--lab", str(lab)), "unknown role 'wizard'")
+
+
+def test_token_list_never_shows_tokens_and_revoke_of_unknown_id(lab):
+    made = demo_cli("--manifest", str(DEMO_MANIFEST), "token", "create", "--role", "writer", "--lab", str(lab))
+    token = made.stdout.strip()
+    listed = demo_cli("token", "list", "--lab", str(lab))
+    assert listed.returncode == 0 and "writer" in listed.stdout and token not in listed.stdout
+    assert token not in (lab / "auth.db").read_bytes().decode("latin-1")
+    assert_fails(demo_cli("token", "revoke", "ndt_ffffffff", "--lab", str(lab)), "no token with id 'ffffffff'")
+
+
+def test_audit_cli_filters_and_prints_json(lab):
+    from mcp import StdioServerParameters  # noqa: F401  (the stdio test covers the transport)
+    import anyio
+    from mcp import Client
+
+    async def calls():
+        params = StdioServerParameters(command=sys.executable, args=[str(DEMO_SERVER), *SERVE, "--role", "reader",
+                                                                     "--lab", str(lab)])
+        async with Client(params) as client:
+            await client.call_tool("demo_echo", {"text": "a"})
+            await client.call_tool("demo_write", {"text": "b"})
+
+    anyio.run(calls)
+    done = demo_cli("audit", "--lab", str(lab), "--json", "--tool", "demo_write")
+    rows = json.loads(done.stdout)
+    assert [(r["tool"], r["outcome"], r["role"]) for r in rows] == [("demo_write", "refused", "reader")]
+    assert json.loads(demo_cli("audit", "--lab", str(lab), "--json", "--since", "2999-01-01").stdout) == []
+    table = demo_cli("audit", "--lab", str(lab), "--role", "reader")
+    assert "demo_echo" in table.stdout and "refused" in table.stdout
+
+
+def test_packaged_manifest_has_the_ten_roles_and_two_arms():
+    manifest = load_manifest(DEFAULT_MANIFEST)
+    assert sorted(manifest.roles) == sorted([
+        "websearcher", "brainstormer", "experiment-starter", "experiment-builder", "code-reviewer", "maintainer",
+        "experiment-debugger", "experiment-initial-analyzer", "mechanism-analyzer", "operator"])
+    assert sorted(manifest.arms) == ["with-kkanbu", "without-kkanbu"]
+    assert manifest.arms["without-kkanbu"].deny_servers == ["kkanbu"]
+
+
+def test_unknown_manifest_field_is_rejected(tmp_path):
+    bad = tmp_path / "roles.toml"
+    bad.write_text(DEMO_MANIFEST.read_text().replace('purpose = "reads"', 'purpose = "reads"\ncolour = "red"'))
+    with pytest.raises(ManifestError, match="colour"):
+        load_manifest(bad)
+
+
+def test_roles_table_for_the_packaged_manifest():
+    done = nodrift_cli("roles", "--arm", "without-kkanbu")
+    assert done.returncode == 0, done.stderr
+    assert "arm: without-kkanbu" in done.stdout and "[10] websearcher" in done.stdout
