@@ -92,7 +92,8 @@ class RoleEnforcer:
 
     def _filter_list(self, ctx: ServerRequestContext[Any, Any], result: HandlerResult) -> HandlerResult:
         caller = self.caller(ctx)
-        allowed = self.server.allowed_tools(caller) if caller else frozenset()
+        known = caller is not None and caller.role in self.server.manifest.roles and caller.arm in self.server.manifest.arms
+        allowed = self.server.allowed_tools(caller) if known else frozenset()
         if isinstance(result, dict):
             result["tools"] = [t for t in result.get("tools", []) if t.get("name") in allowed]
         elif isinstance(result, types.ListToolsResult):
