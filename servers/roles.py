@@ -1,6 +1,7 @@
 """The role manifest (``prompts/roles.toml``): which tools each agent role may call.
 
-A role lists, per server, the tools it may call (``"*"`` means every tool of that server). An arm
+A role lists, per server, the tools it may call (``"*"`` means every tool of that server, and
+``"@name"`` the tools of group ``name`` in ``[groups.<server>]``, so shared sets are written once). An arm
 is a manifest switch that removes whole servers from every role (``without-kkanbu`` removes
 kkanbu). The manifest is validated with pydantic when a server starts, and tool names that no
 server defines are a start-up error naming them.
@@ -58,6 +59,7 @@ class Manifest(BaseModel):
 
     default_arm: str
     arms: dict[str, Arm] = Field(min_length=1)
+    groups: dict[str, dict[str, list[str]]] = Field(default_factory=dict, description="server -> group -> tools")
     roles: dict[str, Role] = Field(min_length=1)
     source: Path | None = Field(default=None, exclude=True)
 
@@ -85,12 +87,26 @@ class Manifest(BaseModel):
             raise UnknownRoleError(f"unknown arm {name!r}; the manifest defines: {', '.join(sorted(self.arms))}")
         return name
 
+    def names(self, role: str, server: str) -> list[str]:
+        """The tool names `role` lists for `server`, with ``@group`` entries expanded."""
+        out: list[str] = []
+        for name in self.role(role).tools.get(server, []):
+            if name.startswith("@"):
+                group = self.groups.get(server, {}).get(name[1:])
+                if group is None:
+                    raise ManifestError(f"role {role!r} names group {name!r}, but [groups.{server}] has no "
+                                        f"{name[1:]!r}; defined: {sorted(self.groups.get(server, {}))}")
+                out.extend(group)
+            else:
+                out.append(name)
+        return out
+
     def allowed(self, role: str, arm: str | None, server: str, defined: set[str]) -> frozenset[str]:
         """The tools of `server` (out of `defined`) that `role` may call in `arm`."""
         arm = self.arm(arm)
         if server in self.arms[arm].deny_servers:
             return frozenset()
-        names = self.role(role).tools.get(server, [])
+        names = self.names(role, server)
         if ALL_TOOLS in names:
             return frozenset(defined)
         return frozenset(names) & frozenset(defined)
@@ -106,7 +122,12 @@ class Manifest(BaseModel):
         known = set(available()) | set(defined)
         problems = []
         for role_name, role in sorted(self.roles.items()):
-            for server, names in sorted(role.tools.items()):
+            for server in sorted(role.tools):
+                try:
+                    names = self.names(role_name, server)
+                except ManifestError as exc:
+                    problems.append(str(exc))
+                    continue
                 if server not in known:
                     problems.append(f"role {role_name!r} names unknown server {server!r}")
                     continue

@@ -51,8 +51,17 @@ def test_manifest_naming_a_tool_no_server_defines(tmp_path, lab):
     shutil.copy(DEMO_MANIFEST.parent / "demo_prompt.md", tmp_path)
     bad = tmp_path / "roles.toml"
     bad.write_text(DEMO_MANIFEST.read_text().replace('"demo_list"]', '"demo_list", "demo_teleport"]'))
+    assert "demo_teleport" in bad.read_text()
     assert_fails(demo_cli("--manifest", str(bad), "serve", "demo", "--role", "reader", "--lab", str(lab)),
                  "defines no tool demo_teleport", "'reader'")
+
+
+def test_manifest_naming_an_unknown_group(tmp_path, lab):
+    shutil.copy(DEMO_MANIFEST.parent / "demo_prompt.md", tmp_path)
+    bad = tmp_path / "roles.toml"
+    bad.write_text(DEMO_MANIFEST.read_text().replace('["@read"]', '["@reed"]'))
+    assert_fails(demo_cli("--manifest", str(bad), "serve", "demo", "--role", "writer", "--lab", str(lab)),
+                 "names group '@reed'", "defined: ['read']")
 
 
 def test_missing_lab_directory_is_created(tmp_path):
