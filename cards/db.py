@@ -1,0 +1,178 @@
+"""SQLite layer: connection, named append-only migrations, append-only events with a hash chain.
+
+Events table: one row per event, `(subject, n)` unique, n counting 1, 2, ... per subject (a card id
+or `stream:<name>`). `hash = sha256(prev_hash_hex || canonical_json(body))` with
+`body = {subject, n, kind, at, payload}` and `prev_hash` of the first event = 64 zeros. Triggers
+refuse UPDATE and DELETE on `events`. The `cards` and `streams` tables are caches of the
+projection, rewritten in the same transaction as each event; `verify` rebuilds and compares them.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import sqlite3
+from collections.abc import Iterator
+from contextlib import contextmanager
+from pathlib import Path
+from typing import Any
+
+import sqlite_utils
+
+from cards.errors import InvalidInput, StoreBusy
+from cards.validate import MAX_EVENT_BYTES
+
+GENESIS = "0" * 64
+TRIGGERS = ("events_no_update", "events_no_delete")
+
+MIGRATIONS: list[tuple[str, list[str]]] = [
+    (
+        "0001_events",
+        [
+            """CREATE TABLE events (
+                seq INTEGER PRIMARY KEY AUTOINCREMENT,
+                subject TEXT NOT NULL,
+                n INTEGER NOT NULL,
+                kind TEXT NOT NULL,
+                at TEXT NOT NULL,
+                payload TEXT NOT NULL,
+                prev_hash TEXT NOT NULL,
+                hash TEXT NOT NULL,
+                UNIQUE (subject, n)
+            )""",
+            """CREATE TRIGGER events_no_update BEFORE UPDATE ON events
+               BEGIN SELECT RAISE(ABORT, 'events are append-only: UPDATE refused'); END""",
+            """CREATE TRIGGER events_no_delete BEFORE DELETE ON events
+               BEGIN SELECT RAISE(ABORT, 'events are append-only: DELETE refused'); END""",
+        ],
+    ),
+    (
+        "0002_caches",
+        [
+            """CREATE TABLE streams (
+                name TEXT PRIMARY KEY, paradigm TEXT NOT NULL, anchor TEXT,
+                created_at TEXT NOT NULL, head_n INTEGER NOT NULL, head_hash TEXT NOT NULL
+            )""",
+            """CREATE TABLE cards (
+                card_id TEXT PRIMARY KEY, stream TEXT NOT NULL, batch INTEGER NOT NULL,
+                arm TEXT NOT NULL, title TEXT NOT NULL, parent TEXT NOT NULL, stage TEXT NOT NULL,
+                head_n INTEGER NOT NULL, head_hash TEXT NOT NULL,
+                created_at TEXT NOT NULL, updated_at TEXT NOT NULL,
+                state TEXT NOT NULL
+            )""",
+            "CREATE INDEX cards_stream ON cards (stream, batch)",
+            "CREATE INDEX cards_stage ON cards (stage)",
+        ],
+    ),
+    (
+        "0003_search",
+        ["CREATE VIRTUAL TABLE search USING fts5(subject UNINDEXED, kind UNINDEXED, n UNINDEXED, body)"],
+    ),
+]
+
+
+def canonical_json(value: Any) -> str:
+    """Deterministic JSON: sorted keys, no spaces, UTF-8 kept, NaN refused."""
+    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+
+
+def event_hash(prev_hash: str, subject: str, n: int, kind: str, at: str, payload: dict) -> str:
+    """sha256(prev_hash || canonical_json({subject, n, kind, at, payload})) as hex."""
+    body = canonical_json({"subject": subject, "n": n, "kind": kind, "at": at, "payload": payload})
+    return hashlib.sha256(prev_hash.encode("ascii") + body.encode("utf-8")).hexdigest()
+
+
+def connect(path: str | Path, busy_timeout_s: float = 60.0) -> sqlite_utils.Database:
+    """Open (creating if needed) the store file, or ':memory:'; WAL mode, autocommit (we BEGIN ourselves)."""
+    conn = sqlite3.connect(str(path), timeout=busy_timeout_s, isolation_level=None, check_same_thread=False)
+    conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
+    if str(path) != ":memory:":
+        conn.execute("PRAGMA journal_mode = WAL")
+        conn.execute("PRAGMA synchronous = NORMAL")
+    conn.execute("PRAGMA foreign_keys = ON")
+    db = sqlite_utils.Database(conn)
+    migrate(db)
+    return db
+
+
+@contextmanager
+def transaction(db: sqlite_utils.Database) -> Iterator[sqlite3.Connection]:
+    """BEGIN IMMEDIATE … COMMIT (ROLLBACK on any exception); concurrent writers wait up to the busy timeout."""
+    conn = db.conn
+    try:
+        conn.execute("BEGIN IMMEDIATE")
+    except sqlite3.OperationalError as exc:
+        raise StoreBusy(f"the card store stayed locked past the busy timeout ({exc}); retry the call") from None
+    try:
+        yield conn
+    except BaseException:
+        conn.execute("ROLLBACK")
+        raise
+    else:
+        try:
+            conn.execute("COMMIT")
+        except sqlite3.OperationalError as exc:
+            conn.execute("ROLLBACK")
+            raise StoreBusy(f"commit failed ({exc}); retry the call") from None
+
+
+def migrate(db: sqlite_utils.Database) -> list[str]:
+    """Apply missing named migrations in order, each recorded in `migrations`; returns those applied."""
+    conn = db.conn
+    conn.execute("CREATE TABLE IF NOT EXISTS migrations (name TEXT PRIMARY KEY, applied_at TEXT NOT NULL)")
+    applied_now = []
+    with transaction(db):
+        done = {row[0] for row in conn.execute("SELECT name FROM migrations")}
+        for name, statements in MIGRATIONS:
+            if name in done:
+                continue
+            for sql in statements:
+                conn.execute(sql)
+            conn.execute("INSERT INTO migrations (name, applied_at) VALUES (?, datetime('now'))", (name,))
+            applied_now.append(name)
+    return applied_now
+
+
+def head(conn: sqlite3.Connection, subject: str) -> tuple[int, str]:
+    """(n, hash) of a subject's latest event, or (0, GENESIS)."""
+    row = conn.execute(
+        "SELECT n, hash FROM events WHERE subject = ? ORDER BY n DESC LIMIT 1", (subject,)
+    ).fetchone()
+    return (row[0], row[1]) if row else (0, GENESIS)
+
+
+def append_event(conn: sqlite3.Connection, subject: str, kind: str, at: str, payload: dict, search_text: str = "") -> dict:
+    """Append one event to `subject`'s chain (caller holds the transaction); returns the stored row as a dict."""
+    body = canonical_json(payload)
+    if len(body.encode("utf-8")) > MAX_EVENT_BYTES:
+        raise InvalidInput(
+            f"event {kind!r} for {subject!r} is {len(body.encode('utf-8'))} bytes of JSON, over the "
+            f"{MAX_EVENT_BYTES}-byte limit per event; split it or shorten its text"
+        )
+    n, prev = head(conn, subject)
+    n += 1
+    digest = event_hash(prev, subject, n, kind, at, payload)
+    conn.execute(
+        "INSERT INTO events (subject, n, kind, at, payload, prev_hash, hash) VALUES (?, ?, ?, ?, ?, ?, ?)",
+        (subject, n, kind, at, body, prev, digest),
+    )
+    if search_text:
+        conn.execute("INSERT INTO search (subject, kind, n, body) VALUES (?, ?, ?, ?)", (subject, kind, n, search_text))
+    return {"subject": subject, "n": n, "kind": kind, "at": at, "payload": payload, "prev_hash": prev, "hash": digest}
+
+
+def events_of(conn: sqlite3.Connection, subject: str) -> list[dict]:
+    """All events of one subject in chain order, payload decoded."""
+    rows = conn.execute(
+        "SELECT subject, n, kind, at, payload, prev_hash, hash FROM events WHERE subject = ? ORDER BY n", (subject,)
+    ).fetchall()
+    return [
+        {"subject": s, "n": n, "kind": k, "at": at, "payload": json.loads(p), "prev_hash": ph, "hash": h}
+        for s, n, k, at, p, ph, h in rows
+    ]
+
+
+def missing_triggers(conn: sqlite3.Connection) -> list[str]:
+    """Names of the immutability triggers that are absent from the file."""
+    present = {r[0] for r in conn.execute("SELECT name FROM sqlite_master WHERE type = 'trigger'")}
+    return [t for t in TRIGGERS if t not in present]

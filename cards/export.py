@@ -1,0 +1,110 @@
+"""Markdown renderings of a card and of a stream (JSON export is the models' own dump)."""
+
+from __future__ import annotations
+
+from cards.models import Card, Progression, Proposal, Stream, StreamNote
+from cards.stats import DENSITIES
+
+
+def _f(x: float | None, digits: int = 2) -> str:
+    return "—" if x is None else f"{x:.{digits}f}"
+
+
+def card_markdown(card: Card) -> str:
+    h = card.header
+    out = [f"# {card.card_id}: {h.title}", "",
+           f"stream `{h.stream}` · batch {h.batch} · arm `{h.arm or '—'}` · parent `{h.parent}` · stage **{card.stage}**"]
+    if h.proposal_id:
+        out.append(f"proposal `{h.proposal_id}`")
+    if h.workspace:
+        out.append(f"workspace `{h.workspace}`")
+    if card.motivation:
+        m = card.motivation
+        out += ["", "## 2. Motivation", "", m.text]
+        if m.builds_on:
+            out.append(f"\nBuilds on: {', '.join(m.builds_on)}")
+        if m.open_question_of:
+            out.append(f"\nAddresses the open question of `{m.open_question_of}`")
+        out += [f"- {f}" for f in m.findings]
+    if card.design:
+        d = card.design
+        out += ["", "## 3. Design", "", f"Axis **{d.axis.name}**: {d.axis.from_} → {d.axis.to}",
+                f"\nSeeds {d.seed_plan.seeds} ({'staged' if d.seed_plan.staged else 'all at once'})"]
+        if d.parent_config:
+            out += ["", "Parent configuration:", "", d.parent_config]
+        if d.config_diff:
+            out += ["", "```diff", d.config_diff, "```"]
+    if card.expectation:
+        e, c = card.expectation, card.expectation.clause
+        out += ["", "## 4. Expected result", "", e.prediction, "", f"Falsification clause: {c.prose}", "",
+                f"`{c.aggregation}({c.metric}{'@' + str(c.density) if c.density else ''}"
+                f"{'[' + c.custom_name + ']' if c.custom_name else ''}"
+                f"{' − ' + (c.control_card or c.reference) if c.reference != 'none' else ''}) {c.comparator} {c.threshold:g}`"]
+    if card.planning_hash:
+        out.append(f"\nFrozen {card.frozen_at}, planning hash `{card.planning_hash}`")
+    r = card.results
+    if r.seeds:
+        out += ["", "## 5. Results", "", "| seed | " + " | ".join(f"S{d}" for d in DENSITIES) + " | composite | job |",
+                "|---" * (len(DENSITIES) + 3) + "|"]
+        for s in r.seeds:
+            out.append(f"| {s.seed} | " + " | ".join(_f(d.success_pct, 1) for d in s.densities)
+                       + f" | {_f(s.composite)} | `{s.provenance.job_id}` |")
+        st = r.statistics
+        if st:
+            b, t = st.composite.bootstrap_ci, st.composite.t_ci
+            out.append(f"\nComposite {_f(st.composite.mean)} ± {_f(st.composite_std)} (pop. sd); "
+                       f"bootstrap 95% CI [{_f(b.low) if b else '—'}, {_f(b.high) if b else '—'}]; "
+                       f"t 95% CI [{_f(t.low) if t else '—'}, {_f(t.high) if t else '—'}]")
+    if r.verdict:
+        out.append(f"\n**Verdict: {r.verdict.verdict}** — {r.verdict.reason}")
+    if r.narrative:
+        out += ["", r.narrative]
+    for title, notes in (("Build notes", r.build_notes), ("Debug notes", r.debug_notes)):
+        if notes:
+            out += ["", f"### {title}", ""] + [f"- {n.at} {n.text}" for n in notes]
+    if card.analysis:
+        out += ["", "## 6. Analysis"]
+        for a in card.analysis:
+            out += ["", f"### Round {a.round}: {a.question}", "", "Findings:"]
+            out += [f"- {f.statement} (evidence: {f.evidence})" for f in a.findings]
+            out += ["", f"Interpretation: {a.interpretation}"]
+    if card.register_turn:
+        g = card.register_turn
+        out += ["", "## 7. Register", "", f"Open question: {g.open_question}", "", f"Next direction: {g.next_direction}"]
+        out += [f"- promote **{p.name}**: {p.description}" for p in g.promotions]
+    if card.amendments:
+        out += ["", "## Amendments", ""]
+        for a in card.amendments:
+            out += [f"- `{a.field}` ({a.at}): {a.reason}", f"  - original: {a.original}", f"  - corrected: {a.corrected}"]
+    return "\n".join(out) + "\n"
+
+
+def progression_markdown(prog: Progression) -> str:
+    out = [f"| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
+    for r in prog.rows:
+        comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
+        delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"
+        out.append(f"| {r.batch} | {r.card_id} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
+    return "\n".join(out)
+
+
+def stream_markdown(stream: Stream, notes: list[StreamNote], proposals: list[Proposal], prog: Progression, cards: list[Card]) -> str:
+    out = [f"# Stream {stream.name} ({stream.paradigm})", ""]
+    if stream.description:
+        out += [stream.description, ""]
+    if stream.anchor:
+        out.append(f"Anchor composite {stream.anchor.composite:.2f}: "
+                   + ", ".join(f"S{d} {v:.1f}" for d, v in stream.anchor.profile.items()))
+    out += ["", "## Progression", "", progression_markdown(prog)]
+    if notes:
+        out += ["", "## Notes"]
+        for n in notes:
+            out += ["", f"### {n.note_id} ({n.kind}): {n.title}", "", n.text]
+    if proposals:
+        out += ["", "## Proposals"]
+        for p in proposals:
+            out += ["", f"### {p.proposal_id}" + (f" (kkanbu consult {p.consult_id})" if p.consult_id else ""), "", p.text]
+    out += ["", "## Cards"]
+    for c in cards:
+        out += ["", card_markdown(c).replace("\n# ", "\n## ").replace("# ", "### ", 1)]
+    return "\n".join(out) + "\n"

@@ -1,0 +1,558 @@
+"""Pydantic models of the card's seven parts, streams, notes, proposals, and the store's answers.
+
+Input models (the parts a caller writes) forbid unknown fields and validate every text field
+through `cards.validate.Text` and every id through `cards.validate.Id`. Output models (the card
+projection, summaries, reports) are what `CardStore` returns.
+
+The seven parts (ARCHITECTURE.md §2): 1 `Header`, 2 `Motivation`, 3 `Design`, 4 `Expectation`
+(with its structured `FalsificationClause`), 5 `Results`, 6 `AnalysisRound` × 3, 7 `Register`.
+"""
+
+from __future__ import annotations
+
+from typing import Any, Literal
+
+from pydantic import BaseModel, ConfigDict, Field, field_validator, model_validator
+
+from cards.stats import DENSITIES
+from cards.validate import Id, Text
+
+Stage = Literal["planning", "frozen", "running", "evaluated", "analysed", "registered"]
+STAGES: tuple[str, ...] = ("planning", "frozen", "running", "evaluated", "analysed", "registered")
+Verdict = Literal["not_falsified", "falsified", "inconclusive"]
+Metric = Literal["composite", "success_at_density", "retention_ratio", "custom"]
+Comparator = Literal[">", ">=", "<", "<="]
+Reference = Literal["none", "anchor", "parent", "matched_control"]
+Aggregation = Literal["mean", "every_seed", "ci_lower", "ci_upper"]
+
+HEX_HASH = r"^[0-9a-f]{16,128}$"
+
+
+class _In(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=True)
+
+
+class _Out(BaseModel):
+    model_config = ConfigDict(frozen=True)
+
+
+def _check_density(value: float) -> float:
+    for d in DENSITIES:
+        if abs(value - d) < 1e-9:
+            return d
+    raise ValueError(f"density {value!r} is not in the evaluation sweep {list(DENSITIES)}")
+
+
+# ---------------------------------------------------------------- streams, notes, proposals
+
+
+class StreamAnchor(_In):
+    """A stream's anchor: the per-density success profile (%) every card's Δ is measured against."""
+
+    profile: dict[float, float] = Field(description="success % per density, all six densities")
+    composite: float | None = Field(default=None, description="if given, must match the profile's composite")
+    seeds: int = Field(default=1, ge=1, le=100)
+    note: Text = ""
+
+    @field_validator("profile")
+    @classmethod
+    def _six_densities(cls, value: dict[float, float]) -> dict[float, float]:
+        out = {_check_density(float(k)): float(v) for k, v in value.items()}
+        missing = [d for d in DENSITIES if d not in out]
+        if missing or len(out) != len(value):
+            raise ValueError(f"profile needs exactly the six densities {list(DENSITIES)}; missing {missing}")
+        bad = {k: v for k, v in out.items() if not 0.0 <= v <= 100.0}
+        if bad:
+            raise ValueError(f"success must be a percentage in [0, 100]; got {bad}")
+        return {d: out[d] for d in DENSITIES}
+
+    @model_validator(mode="after")
+    def _composite_matches(self) -> StreamAnchor:
+        from cards.stats import composite
+
+        computed = composite([self.profile[d] for d in DENSITIES])
+        if self.composite is not None and abs(self.composite - computed) > 0.01:
+            raise ValueError(
+                f"anchor composite {self.composite!r} does not match its profile's composite {computed:.4f}; "
+                "omit composite to have it computed"
+            )
+        object.__setattr__(self, "composite", round(computed, 6))
+        return self
+
+
+class StreamSpec(_In):
+    """Input of `CardStore.create_stream`."""
+
+    name: Id = Field(max_length=48)
+    paradigm: Text = Field(min_length=1, max_length=200)
+    description: Text = ""
+    anchor: StreamAnchor | None = None
+
+
+class Stream(_Out):
+    name: str
+    paradigm: str
+    description: str
+    anchor: StreamAnchor | None
+    created_at: str
+    card_count: int
+    note_ids: list[str]
+    proposal_ids: list[str]
+    head_hash: str
+
+
+class StreamNoteSpec(_In):
+    """Input of `CardStore.add_stream_note`: a literature synthesis, resource note, or other note."""
+
+    kind: Literal["synthesis", "resource", "other"]
+    title: Text = Field(min_length=1, max_length=300)
+    text: Text = Field(min_length=1)
+
+
+class StreamNote(_Out):
+    note_id: str
+    stream: str
+    kind: str
+    title: str
+    text: str
+    at: str
+
+
+class ProposalSpec(_In):
+    """Input of `CardStore.add_proposal`: the brainstormer's text kept verbatim."""
+
+    text: Text = Field(min_length=1)
+    consult_id: Id | None = Field(default=None, description="the kkanbu consult it came from, if any")
+    author: Text = Field(default="", max_length=200)
+
+
+class Proposal(_Out):
+    proposal_id: str
+    stream: str
+    text: str
+    consult_id: str | None
+    author: str
+    at: str
+
+
+# ---------------------------------------------------------------- part 1: header
+
+
+class CardSpec(_In):
+    """Input of `CardStore.create_card` (part 1, the header)."""
+
+    stream: Id
+    batch: int = Field(ge=1, le=10_000)
+    title: Text = Field(min_length=1, max_length=500)
+    parent: Id = Field(default="anchor", description="a card id, or 'anchor' for the stream's anchor")
+    arm: Text = Field(default="", max_length=100)
+    workspace: Text = Field(default="", max_length=1000)
+    proposal_id: Id | None = None
+    card_id: Id | None = Field(default=None, max_length=64, description="default: '<stream>-b<batch>' (+ '-2', '-3' ... if taken)")
+
+
+class Header(_Out):
+    card_id: str
+    stream: str
+    batch: int
+    arm: str
+    parent: str
+    title: str
+    workspace: str
+    proposal_id: str | None
+
+
+# ---------------------------------------------------------------- parts 2-4: planning
+
+
+class Motivation(_In):
+    """Part 2: why this experiment; what it builds on."""
+
+    text: Text = Field(min_length=1)
+    builds_on: list[Id] = Field(default_factory=list, max_length=50, description="prior card ids")
+    findings: list[Text] = Field(default_factory=list, max_length=50)
+    open_question_of: Id | None = Field(default=None, description="card whose part-7 open question this addresses")
+
+
+class Axis(_In):
+    name: Text = Field(min_length=1, max_length=300)
+    from_: Text = Field(alias="from", max_length=2000)
+    to: Text = Field(max_length=2000)
+
+
+class SeedPlan(_In):
+    seeds: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, max_length=20)
+    staged: bool = Field(default=True, description="one seed first, the others unless it craters")
+
+    @field_validator("seeds")
+    @classmethod
+    def _distinct(cls, value: list[int]) -> list[int]:
+        if len(set(value)) != len(value) or any(s < 0 for s in value):
+            raise ValueError(f"seeds must be distinct non-negative integers; got {value}")
+        return value
+
+
+class Design(_In):
+    """Part 3: the single mutated axis, the parent configuration, the config diff, the seed plan."""
+
+    axis: Axis
+    parent_config: Text = ""
+    config_diff: Text = ""
+    seed_plan: SeedPlan = Field(default_factory=SeedPlan)
+
+
+class FalsificationClause(_In):
+    """The structured clause: the prediction survives iff `aggregate(metric − reference) comparator threshold`.
+
+    - metric: `composite`; `success_at_density` (needs `density`); `retention_ratio` R = S(0.16)/S(0.04)
+      (a fraction; undefined when S(0.04) = 0); `custom` (needs `custom_name`, read from each seed's
+      `custom_metrics`).
+    - reference: `none` (absolute value), `anchor` (the stream's anchor profile), `parent` (the parent
+      card's mean), `matched_control` (the mean of `control_card`). With a reference the compared
+      quantity is the difference metric − reference.
+    - aggregation: `mean` over seeds; `every_seed` (each seed must satisfy); `ci_lower` (the lower
+      95 % bootstrap bound must satisfy; only with > / >=); `ci_upper` (the upper bound; only < / <=).
+    """
+
+    prose: Text = Field(min_length=1)
+    metric: Metric
+    comparator: Comparator
+    threshold: float = Field(strict=True, allow_inf_nan=False)
+    reference: Reference = "none"
+    aggregation: Aggregation = "mean"
+    density: float | None = None
+    custom_name: Id | None = None
+    control_card: Id | None = None
+
+    @model_validator(mode="after")
+    def _consistent(self) -> FalsificationClause:
+        if self.metric == "success_at_density":
+            if self.density is None:
+                raise ValueError("metric 'success_at_density' needs 'density', one of " + str(list(DENSITIES)))
+            object.__setattr__(self, "density", _check_density(self.density))
+        elif self.density is not None:
+            raise ValueError(f"'density' is only used with metric 'success_at_density', not {self.metric!r}")
+        if (self.metric == "custom") != (self.custom_name is not None):
+            raise ValueError("metric 'custom' needs 'custom_name' (and only it uses one)")
+        if (self.reference == "matched_control") != (self.control_card is not None):
+            raise ValueError("reference 'matched_control' needs 'control_card' (and only it uses one)")
+        if self.aggregation == "ci_lower" and self.comparator not in (">", ">="):
+            raise ValueError(f"aggregation 'ci_lower' goes with comparator '>' or '>=', not {self.comparator!r}")
+        if self.aggregation == "ci_upper" and self.comparator not in ("<", "<="):
+            raise ValueError(f"aggregation 'ci_upper' goes with comparator '<' or '<=', not {self.comparator!r}")
+        return self
+
+
+class Expectation(_In):
+    """Part 4: the prediction and its falsification clause."""
+
+    prediction: Text = Field(min_length=1)
+    clause: FalsificationClause
+
+
+# ---------------------------------------------------------------- part 5: results
+
+
+class Provenance(_In):
+    """Where results came from: the evaluation job, the checkpoint, the evaluation configuration."""
+
+    job_id: Id
+    checkpoint_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
+    eval_config_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
+
+
+class DensityOutcome(_In):
+    """Episode counts at one density for one seed."""
+
+    density: float
+    episodes: int = Field(ge=1, le=1_000_000)
+    success: int = Field(ge=0)
+    collision: int = Field(default=0, ge=0)
+    timeout: int = Field(default=0, ge=0)
+    fall: int = Field(default=0, ge=0)
+
+    @model_validator(mode="after")
+    def _counts(self) -> DensityOutcome:
+        object.__setattr__(self, "density", _check_density(self.density))
+        total = self.success + self.collision + self.timeout + self.fall
+        if total > self.episodes:
+            raise ValueError(
+                f"at density {self.density}: success+collision+timeout+fall = {total} exceeds episodes {self.episodes}"
+            )
+        return self
+
+    @property
+    def success_pct(self) -> float:
+        return 100.0 * self.success / self.episodes
+
+
+class SeedResult(_In):
+    """One seed's evaluation sweep: all six densities, plus optional named custom metrics."""
+
+    seed: int = Field(ge=0)
+    densities: list[DensityOutcome]
+    custom_metrics: dict[Id, float] = Field(default_factory=dict, max_length=50)
+
+    @model_validator(mode="after")
+    def _sweep(self) -> SeedResult:
+        got = sorted(d.density for d in self.densities)
+        if got != sorted(DENSITIES):
+            raise ValueError(f"densities must be exactly the sweep {list(DENSITIES)} once each; got {got}")
+        object.__setattr__(self, "densities", sorted(self.densities, key=lambda d: d.density))
+        return self
+
+
+class SeedRecord(_Out):
+    seed: int
+    densities: list[DensityOutcome]
+    custom_metrics: dict[str, float]
+    composite: float
+    provenance: Provenance
+    at: str
+
+
+class Interval(_Out):
+    low: float
+    high: float
+
+
+class MetricSummary(_Out):
+    """One metric over the recorded seeds."""
+
+    metric: str
+    per_seed: dict[int, float]
+    mean: float
+    bootstrap_ci: Interval | None
+    t_ci: Interval | None
+
+
+class Statistics(_Out):
+    """Composite statistics over seeds (see `cards.stats` for exactly what is resampled)."""
+
+    n_seeds: int
+    seeds: list[int]
+    per_density_mean: dict[float, float]
+    composite: MetricSummary
+    composite_std: float = Field(description="population standard deviation of the seed composites")
+    clause_metric: MetricSummary | None
+    bootstrap_resamples: int
+    bootstrap_seed: int
+
+
+class VerdictReport(_Out):
+    """The computed verdict and why; no API sets it."""
+
+    verdict: Verdict
+    reason: str
+    value: float | None = None
+    reference_value: float | None = None
+    seeds_used: list[int] = Field(default_factory=list)
+    seeds_planned: list[int] = Field(default_factory=list)
+
+
+class Note(_Out):
+    note_id: str
+    kind: Literal["build", "debug"]
+    text: str
+    job_id: str | None
+    at: str
+
+
+class NoteSpec(_In):
+    """Input of `CardStore.append_note`."""
+
+    kind: Literal["build", "debug"]
+    text: Text = Field(min_length=1)
+    job_id: Id | None = None
+
+
+class Launch(_Out):
+    job_id: str
+    at: str
+
+
+class Results(_Out):
+    """Part 5."""
+
+    seeds: list[SeedRecord] = Field(default_factory=list)
+    statistics: Statistics | None = None
+    narrative: str | None = None
+    verdict: VerdictReport | None = None
+    build_notes: list[Note] = Field(default_factory=list)
+    debug_notes: list[Note] = Field(default_factory=list)
+
+
+# ---------------------------------------------------------------- parts 6-7
+
+
+class Finding(_In):
+    statement: Text = Field(min_length=1)
+    evidence: Text = Field(min_length=1, description="what was measured: numbers, plots, probe output paths")
+
+
+class AnalysisRound(_In):
+    """Part 6, one of three rounds: question asked, probes run, findings apart from interpretation."""
+
+    round: int = Field(ge=1, le=3)
+    question: Text = Field(min_length=1)
+    consult_id: Id | None = None
+    probes: list[Text] = Field(default_factory=list, max_length=50)
+    findings: list[Finding] = Field(min_length=1, max_length=50)
+    interpretation: Text = Field(min_length=1, description="the proposed mechanism")
+
+
+class Promotion(_In):
+    name: Text = Field(min_length=1, max_length=200)
+    description: Text = Field(min_length=1)
+
+
+class Register(_In):
+    """Part 7: the register turn; closes the card."""
+
+    open_question: Text = Field(min_length=1)
+    next_direction: Text = Field(min_length=1)
+    promotions: list[Promotion] = Field(default_factory=list, max_length=20)
+    consult_id: Id | None = None
+
+
+class AmendmentSpec(_In):
+    """Input of `CardStore.amend`: a later correction of one text field, kept beside the original."""
+
+    field: str = Field(description="e.g. 'motivation.text', 'expectation.prediction', 'analysis.2.interpretation'")
+    corrected: Text = Field(min_length=1)
+    reason: Text = Field(min_length=1)
+
+
+class Amendment(_Out):
+    event_n: int
+    field: str
+    original: str
+    corrected: str
+    reason: str
+    at: str
+
+
+class Card(_Out):
+    """A card as the projection of its events."""
+
+    card_id: str
+    stage: Stage
+    header: Header
+    motivation: Motivation | None = None
+    design: Design | None = None
+    expectation: Expectation | None = None
+    planning_hash: str | None = None
+    frozen_at: str | None = None
+    launches: list[Launch] = Field(default_factory=list)
+    results: Results = Field(default_factory=Results)
+    analysis: list[AnalysisRound] = Field(default_factory=list)
+    register_turn: Register | None = None
+    amendments: list[Amendment] = Field(default_factory=list)
+    created_at: str
+    updated_at: str
+    event_count: int
+    head_hash: str
+
+
+# ---------------------------------------------------------------- events, queries, reports
+
+
+class Event(_Out):
+    """One stored event; `hash = sha256(prev_hash || canonical_json(body))`."""
+
+    subject: str
+    n: int
+    kind: str
+    at: str
+    payload: dict[str, Any]
+    prev_hash: str
+    hash: str
+
+
+class CardSummary(_Out):
+    card_id: str
+    stream: str
+    batch: int
+    arm: str
+    title: str
+    stage: Stage
+    verdict: Verdict | None
+    composite_mean: float | None
+    n_seeds: int
+    updated_at: str
+
+
+class CardPage(_Out):
+    items: list[CardSummary]
+    next_cursor: str | None = Field(description="pass as cursor= to get the next page; null when done")
+
+
+class SearchHit(_Out):
+    subject: str
+    kind: str
+    event_n: int
+    snippet: str
+
+
+class LineageStep(_Out):
+    card_id: str
+    title: str
+    stage: Stage
+    open_question: str | None = Field(description="this card's part-7 open question, if registered")
+    led_to: str | None = Field(description="the next card in the chain")
+    via: Literal["open_question_of", "parent", "start"]
+
+
+class Lineage(_Out):
+    card_id: str
+    steps: list[LineageStep] = Field(description="oldest first; the last step is the card itself")
+
+
+class ProgressionRow(_Out):
+    batch: int
+    card_id: str
+    arm: str
+    axis: str
+    stage: Stage
+    n_seeds: int
+    composite_mean: float | None
+    composite_std: float | None
+    ci_low: float | None
+    ci_high: float | None
+    reference: str
+    reference_composite: float | None
+    delta: float | None
+    verdict: Verdict | None
+
+
+class Progression(_Out):
+    stream: str
+    anchor_composite: float | None
+    rows: list[ProgressionRow]
+
+
+class VerifyProblem(_Out):
+    subject: str
+    event_n: int | None
+    problem: Literal[
+        "hash_mismatch", "chain_break", "sequence_gap", "missing_trigger", "anchor_mismatch",
+        "anchor_missing", "anchor_file_broken", "cache_mismatch", "planning_hash_mismatch", "bad_payload",
+    ]
+    detail: str
+
+
+class VerifyReport(_Out):
+    ok: bool
+    subjects_checked: int
+    events_checked: int
+    anchors_checked: int
+    problems: list[VerifyProblem]
+    first_broken: dict[str, int] = Field(default_factory=dict, description="subject -> first broken event n")
+
+
+class Export(_Out):
+    """A card or stream rendered as JSON or Markdown."""
+
+    format: Literal["json", "markdown"]
+    filename: str
+    content: str
