@@ -76,7 +76,7 @@ class StreamAnchor(_In):
                 f"anchor composite {self.composite!r} does not match its profile's composite {computed:.4f}; "
                 "omit composite to have it computed"
             )
-        object.__setattr__(self, "composite", round(computed, 6))
+        object.__setattr__(self, "composite", computed)
         return self
 
 
