@@ -11,9 +11,9 @@ Stream event kinds (subject `stream:<name>`): stream_created, stream_anchor_set,
 
 from __future__ import annotations
 
-import copy
 import hashlib
 from collections.abc import Callable
+from functools import lru_cache
 
 import numpy as np
 
@@ -34,20 +34,30 @@ def planning_hash(parts: dict[str, dict]) -> str:
 
 
 def new_state() -> dict:
+    """The cached summary of a card: small, so list / progression parse it fast (full parts live in events)."""
     return {
-        "stage": "planning", "header": None, "planning": {}, "planning_hash": None, "frozen_at": None,
+        "stage": "planning", "header": None, "parts": [], "clause": None, "axis": None, "planned_seeds": [0],
+        "open_question_of": None, "planning_hash": None, "frozen_at": None,
         "seeds": {}, "rounds": 0, "open_question": None, "stats": None, "narrative": False,
     }
 
 
 def fold(state: dict, event: dict) -> dict:
-    """Apply one card event to a summary state (returns a new dict; the input is not changed)."""
-    s = copy.deepcopy(state)
+    """Apply one card event to a summary state, in place; returns it."""
+    s = state
     kind, p = event["kind"], event["payload"]
     if kind == "card_created":
         s["header"] = p["header"]
     elif kind == "planning_written":
-        s["planning"][p["part"]] = p["value"]
+        part, value = p["part"], p["value"]
+        s["parts"] = sorted(set(s["parts"]) | {part})
+        if part == "motivation":
+            s["open_question_of"] = value.get("open_question_of")
+        elif part == "design":
+            s["axis"] = value["axis"]
+            s["planned_seeds"] = value["seed_plan"]["seeds"]
+        elif part == "expectation":
+            s["clause"] = value["clause"]
     elif kind == "frozen":
         s["stage"], s["planning_hash"], s["frozen_at"] = "frozen", p["planning_hash"], event["at"]
     elif kind == "launched":
@@ -74,14 +84,22 @@ def fold(state: dict, event: dict) -> dict:
     return s
 
 
+@lru_cache(maxsize=4096)
+def _clause(text: str) -> FalsificationClause:
+    return FalsificationClause.model_validate_json(text)
+
+
 def clause_of(state: dict) -> FalsificationClause | None:
-    exp = state["planning"].get("expectation")
-    return FalsificationClause.model_validate(exp["clause"]) if exp else None
+    return _clause(canonical_json(state["clause"])) if state["clause"] else None
 
 
 def planned_seeds(state: dict) -> list[int]:
-    design = state["planning"].get("design")
-    return Design.model_validate(design).seed_plan.seeds if design else [0]
+    return list(state["planned_seeds"])
+
+
+def planning_parts(events: list[dict]) -> dict[str, dict]:
+    """The latest value of each planning part, from a card's events."""
+    return {e["payload"]["part"]: e["payload"]["value"] for e in events if e["kind"] == "planning_written"}
 
 
 def finalize(state: dict, resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAULT_SEED) -> dict:
@@ -207,8 +225,14 @@ def field_value(parts: dict, field: str) -> str | None:
         return None
 
 
-def to_card(events: list[dict], verdict_fn: Callable[[dict], VerdictReport | None], resamples: int, seed: int) -> Card:
-    """The full projection of one card's events (in chain order)."""
+def to_card(
+    events: list[dict], verdict_fn: Callable[[dict], VerdictReport | None], resamples: int, seed: int,
+    cached_stats: dict | None = None,
+) -> Card:
+    """The full projection of one card's events (in chain order).
+
+    `cached_stats`: the statistics of the cached state for the same head event, reused to skip the bootstrap.
+    """
     state = new_state()
     launches, seeds, notes, rounds, amendments = [], [], {"build": [], "debug": []}, [], []
     narrative = register = None
@@ -235,8 +259,10 @@ def to_card(events: list[dict], verdict_fn: Callable[[dict], VerdictReport | Non
             register = Register.model_validate(p["register"])
         elif k == "amended":
             amendments.append(Amendment(event_n=e["n"], at=e["at"], **p))
+    if cached_stats is not None and state["seeds"]:
+        state["stats"] = cached_stats
     state = finalize(state, resamples, seed)
-    plan = state["planning"]
+    plan = planning_parts(events)
     results = Results(
         seeds=sorted(seeds, key=lambda r: r.seed), statistics=statistics_model(state), narrative=narrative,
         verdict=verdict_fn(state), build_notes=notes["build"], debug_notes=notes["debug"],

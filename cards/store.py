@@ -31,7 +31,7 @@ from cards.models import (
 )
 from cards.projection import (
     PLANNING_PARTS, amendable_parts, clause_interval, clause_of, field_value, finalize, fold, new_state,
-    planned_seeds, planning_hash, seed_custom, seed_success, to_card,
+    planned_seeds, planning_hash, planning_parts, seed_custom, seed_success, to_card,
 )
 from cards.validate import check_text, coerce, require_id
 from cards.verdict import anchor_metric, card_metric_mean, compute_verdict, seed_metric_values
@@ -342,13 +342,14 @@ class CardStore:
                     f"card {card_id!r} was already frozen at {state['frozen_at']} (stage {state['stage']!r}); "
                     "freeze is irreversible and happens once"
                 )
-            missing = [p for p in PLANNING_PARTS if p not in state["planning"]]
+            missing = [p for p in PLANNING_PARTS if p not in state["parts"]]
             if missing:
                 raise OrderViolation(f"card {card_id!r} cannot be frozen: planning parts {missing} are not written yet")
             clause = clause_of(state)
             if clause.reference == "matched_control":
                 self._state(clause.control_card)
-            self._append_card(card_id, state, "frozen", {"planning_hash": planning_hash(state["planning"])}, "freeze")
+            parts = planning_parts(dbm.events_of(self.conn, card_id))
+            self._append_card(card_id, state, "frozen", {"planning_hash": planning_hash(parts)}, "freeze")
         return self.get(card_id)
 
     def record_launch(self, card_id: str, job_id: str) -> Card:
@@ -467,10 +468,12 @@ class CardStore:
     def get(self, card_id: str) -> Card:
         """The card: the projection of its events, with statistics and the computed verdict."""
         require_id(card_id, "card_id")
+        row = self.conn.execute("SELECT state, head_hash FROM cards WHERE card_id = ?", (card_id,)).fetchone()
         events = dbm.events_of(self.conn, card_id)
         if not events:
             self._state(card_id)  # raises UnknownCard
-        return to_card(events, self._verdict, self.config.bootstrap_resamples, self.config.bootstrap_seed)
+        cached = json.loads(row[0])["stats"] if row and row[1] == events[-1]["hash"] else None
+        return to_card(events, self._verdict, self.config.bootstrap_resamples, self.config.bootstrap_seed, cached)
 
     def events(self, card_id: str) -> list[Event]:
         """The card's raw events in chain order."""
@@ -574,9 +577,8 @@ class CardStore:
         while current is not None and current not in seen:
             seen.add(current)
             state = self._state(current)
-            mot = state["planning"].get("motivation") or {}
-            if mot.get("open_question_of"):
-                prev, how = mot["open_question_of"], "open_question_of"
+            if state["open_question_of"]:
+                prev, how = state["open_question_of"], "open_question_of"
             elif state["header"]["parent"] != "anchor":
                 prev, how = state["header"]["parent"], "parent"
             else:
@@ -613,8 +615,8 @@ class CardStore:
                 other = states.get(target) or self._state(target)
                 ref_label = target
                 ref_comp = other["stats"]["composite"]["mean"] if other["stats"] else None
-            design = state["planning"].get("design")
-            axis = f"{design['axis']['name']}: {design['axis']['from']} → {design['axis']['to']}" if design else h["title"]
+            ax = state["axis"]
+            axis = f"{ax['name']}: {ax['from']} → {ax['to']}" if ax else h["title"]
             mean = st["composite"]["mean"] if st else None
             ci = st["composite"]["bootstrap_ci"] if st else None
             v = self._verdict(state, states)

@@ -18,7 +18,7 @@ from collections import defaultdict
 from cards import db as dbm
 from cards.anchors import records_of
 from cards.models import VerifyProblem, VerifyReport
-from cards.projection import finalize, fold, new_state, planning_hash
+from cards.projection import finalize, fold, new_state, planning_hash, planning_parts
 
 ANCHORED = {"stream_anchor_set": "stream_anchor", "frozen": "freeze", "results_recorded": "results", "registered": "register"}
 
@@ -102,10 +102,10 @@ def run_verify(store, card_id: str | None, anchors) -> VerifyReport:
 def _check_card(store, card_id: str, events: list[dict], problem) -> None:
     state = new_state()
     try:
-        for e in events:
+        for i, e in enumerate(events):
             state = fold(state, e)
             if e["kind"] == "frozen":
-                want = planning_hash(state["planning"])
+                want = planning_hash(planning_parts(events[:i]))
                 if e["payload"]["planning_hash"] != want:
                     problem(card_id, e["n"], "planning_hash_mismatch",
                             f"frozen planning hash {e['payload']['planning_hash'][:12]}… ≠ hash of the planning parts {want[:12]}…")

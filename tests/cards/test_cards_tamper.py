@@ -70,13 +70,15 @@ from cards.projection import fold, finalize, new_state, planning_hash
 conn = sqlite3.connect(sys.argv[1], isolation_level=None)
 conn.execute("DROP TRIGGER events_no_update")
 rows = conn.execute("SELECT seq, n, kind, at, payload FROM events WHERE subject='ppo-b1' ORDER BY n").fetchall()
-prev, state = GENESIS, new_state()
+prev, state, parts = GENESIS, new_state(), {}
 for seq, n, kind, at, payload in rows:
     p = json.loads(payload)
     if kind == "planning_written" and p["part"] == "expectation":
         p["value"]["prediction"] = "Composite changes by at most 1 point."
+    if kind == "planning_written":
+        parts[p["part"]] = p["value"]
     if kind == "frozen":
-        p["planning_hash"] = planning_hash(state["planning"])
+        p["planning_hash"] = planning_hash(parts)
     h = event_hash(prev, "ppo-b1", n, kind, at, p)
     conn.execute("UPDATE events SET payload=?, prev_hash=?, hash=? WHERE seq=?", (canonical_json(p), prev, h, seq))
     state = finalize(fold(state, {"kind": kind, "payload": p, "at": at, "n": n}))
