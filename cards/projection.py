@@ -90,6 +90,7 @@ def _clause(text: str) -> FalsificationClause:
 
 
 def clause_of(state: dict) -> FalsificationClause | None:
+    """The card's clause as a model (each distinct clause is parsed once)."""
     return _clause(canonical_json(state["clause"])) if state["clause"] else None
 
 
@@ -130,6 +131,8 @@ def finalize(state: dict, resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAUL
                 "per_seed": vals, "mean": float(np.mean(vals)) if finite else None,
                 "bootstrap_ci": None, "t_ci": t_interval(vals) if finite else None,
             }
+        elif clause.metric == "composite":
+            stats["clause_metric"] = comp
         else:
             stats["clause_metric"] = summarize(k, n, clause.metric, clause.density, resamples, seed)
     state["stats"] = _clean(stats)

@@ -481,34 +481,42 @@ class CardStore:
         self._state(card_id)
         return [Event.model_validate(e) for e in dbm.events_of(self.conn, card_id)]
 
-    def _reference(self, clause, state: dict, states: dict | None) -> tuple[float | None, str | None]:
+    def _stream_anchor(self, stream: str, memo: dict | None) -> StreamAnchor | None:
+        if memo is not None and stream in memo:
+            return memo[stream]
+        row = self._stream_row(stream)
+        anchor = StreamAnchor.model_validate(json.loads(row["anchor"])) if row["anchor"] else None
+        if memo is not None:
+            memo[stream] = anchor
+        return anchor
+
+    def _reference(self, clause, state: dict, states: dict | None, memo: dict | None = None) -> tuple[float | None, str | None]:
         ref = clause.reference
         if ref == "none":
             return None, None
         target = clause.control_card if ref == "matched_control" else state["header"]["parent"]
         if ref == "anchor" or target == "anchor":
-            row = self._stream_row(state["header"]["stream"])
-            return anchor_metric(clause, StreamAnchor.model_validate(json.loads(row["anchor"])) if row["anchor"] else None)
+            return anchor_metric(clause, self._stream_anchor(state["header"]["stream"], memo))
         try:
             other = states[target] if states is not None and target in states else self._state(target)
         except UnknownCard:
             return None, f"reference card {target!r} does not exist"
         return card_metric_mean(clause, seed_metric_values(clause, seed_success(other), seed_custom(other)), target)
 
-    def _verdict(self, state: dict, states: dict | None = None) -> VerdictReport | None:
-        clause = clause_of(state)
+    def _verdict(self, state: dict, states: dict | None = None, memo: dict | None = None, clause=None) -> VerdictReport | None:
+        clause = clause or clause_of(state)
         if clause is None or state["stage"] == "planning":
             return None
         per_seed = {}
         if state["stats"]:
             per_seed = dict(zip(state["stats"]["seeds"], state["stats"]["clause_metric"]["per_seed"]))
             per_seed = {int(k): (math.nan if v is None else v) for k, v in per_seed.items()}
-        value, problem = self._reference(clause, state, states)
+        value, problem = self._reference(clause, state, states, memo)
         return compute_verdict(clause, planned_seeds(state), per_seed, clause_interval(state["stats"]), value, problem)
 
-    def _summary(self, state: dict, updated_at: str, states: dict | None = None) -> CardSummary:
+    def _summary(self, state: dict, updated_at: str, states: dict | None = None, memo: dict | None = None) -> CardSummary:
         h, st = state["header"], state["stats"]
-        v = self._verdict(state, states)
+        v = self._verdict(state, states, memo)
         return CardSummary(
             card_id=h["card_id"], stream=h["stream"], batch=h["batch"], arm=h["arm"], title=h["title"],
             stage=state["stage"], verdict=v.verdict if v else None,
@@ -544,7 +552,8 @@ class CardStore:
         rows = self.conn.execute(sql + " ORDER BY stream, batch, card_id", args).fetchall()
         states = {json.loads(r[0])["header"]["card_id"]: (json.loads(r[0]), r[1]) for r in rows}
         plain = {k: v[0] for k, v in states.items()}
-        items = [self._summary(s, at, plain) for s, at in states.values()]
+        memo: dict = {}
+        items = [self._summary(s, at, plain, memo) for s, at in states.values()]
         if verdict is not None:
             items = [i for i in items if i.verdict == verdict]
         page = items[offset: offset + limit]
@@ -604,7 +613,7 @@ class CardStore:
             "SELECT card_id, state FROM cards WHERE stream = ? ORDER BY batch, card_id", (stream,)
         ).fetchall()
         states = {cid: json.loads(s) for cid, s in rows}
-        out = []
+        out, memo = [], {stream: anchor}
         for cid, state in states.items():
             clause, st, h = clause_of(state), state["stats"], state["header"]
             ref = clause.reference if clause else "anchor"
@@ -619,7 +628,7 @@ class CardStore:
             axis = f"{ax['name']}: {ax['from']} → {ax['to']}" if ax else h["title"]
             mean = st["composite"]["mean"] if st else None
             ci = st["composite"]["bootstrap_ci"] if st else None
-            v = self._verdict(state, states)
+            v = self._verdict(state, states, memo, clause)
             out.append(ProgressionRow(
                 batch=h["batch"], card_id=cid, arm=h["arm"], axis=axis, stage=state["stage"],
                 n_seeds=len(st["seeds"]) if st else 0, composite_mean=mean,
