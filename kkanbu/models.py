@@ -180,6 +180,7 @@ class AnswerResult(_Model):
     generator: str
     attempts: list[Attempt]
     distilled_sessions: list[str] = Field(default_factory=list)
+    session_note: str = ""
 
 
 class GatekeeperVerdict(_Model):

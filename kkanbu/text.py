@@ -26,6 +26,7 @@ no nor not of off on once only or other our ours out over own same she should so
 that the their theirs them then there these they this those through to too under until up very was
 we were what when where which while who whom why will with would you your yours yourself one ones
 also may might must shall us get got make made like much many thing things way really think
+need needs something anything everything better best use using used does done going
 """.split())
 
 #: words kept as question terms even though they are short or common in stances
@@ -38,7 +39,11 @@ def tokens(text: str) -> list[str]:
 
 
 def _fold(tok: str) -> str:
-    tok = tok.replace("isation", "ization").replace("ise", "ize") if len(tok) > 5 else tok
+    if len(tok) > 5:
+        tok = (tok.replace("isation", "ization").replace("ising", "izing").replace("ised", "ized")
+               .replace("ises", "izes"))
+        if tok.endswith("ise"):
+            tok = tok[:-3] + "ize"
     return {"sceptic": "skeptic", "scepticism": "skepticism", "sceptical": "skeptical",
             "behaviour": "behavior", "generalise": "generalize", "optimise": "optimize"}.get(tok, tok)
 
@@ -120,16 +125,32 @@ for _group in RELATED_GROUPS:
             RELATED[_t] = tuple(dict.fromkeys(RELATED.get(_t, ()) + tuple(g for g in _group if g != _term)))
 
 
+PHRASES: tuple[str, ...] = tuple(sorted({t for g in RELATED_GROUPS for t in g if " " in t},
+                                         key=lambda t: (-len(t), t)))
+
+
+def query_terms(text: str) -> list[str]:
+    """``keywords(text)`` with the table's multi-word terms ("learning rate") kept as one phrase."""
+    norm = " " + " ".join(tokens(text)) + " "
+    found = [ph for ph in PHRASES if f" {ph} " in norm]
+    words = {w for ph in found for w in ph.split()}
+    return found + [k for k in keywords(text) if k not in words]
+
+
 def expand(terms: list[str], limit: int = 24) -> list[str]:
-    """Related terms for ``terms`` (not including them), in table order, capped at ``limit``."""
+    """Related terms (words or phrases) for ``terms``, not including them, in table order."""
     have = set(terms) | {stem(t) for t in terms}
     out: dict[str, None] = {}
     for t in terms:
         for rel in RELATED.get(t, ()) + RELATED.get(stem(t), ()):
-            for part in rel.split():
-                if part not in have and part not in STOPWORDS:
-                    out.setdefault(part, None)
+            if rel not in have and stem(rel) not in have and rel not in STOPWORDS:
+                out.setdefault(rel, None)
     return list(out)[:limit]
+
+
+def matches(term: str, text_stems: set[str]) -> bool:
+    """A word matches by stem; a phrase when every word of it does."""
+    return all(stem(w) in text_stems for w in term.split())
 
 
 # --- polarity cues (reflect and audit) ----------------------------------------------------------

@@ -1,0 +1,145 @@
+"""``kkanbu_audit``: the advice ledger and its contradiction check.
+
+Every answer is a ledger row (question, caller role, stream, session, snapshot hash, nodes used,
+answer, confidences, flag, generator). ``audit`` compares each later answer with every earlier
+answer that shares retrieved nodes (an inverted index keeps this near-linear), across sessions and
+streams, and reports a finding when one of three checks fires:
+
+1. ``opposite_recommendation`` — the questions are similar (stem Jaccard ≥ 0.3) and the opening
+   verdicts are opposite (``text.recommendation``: "I would run it" vs "I would not / avoid / skip").
+2. ``opposite_stance_on_node`` — for a node both answers used, one answer restates the node's stance
+   and the other restates it negated (sentences sharing ≥ 40 % of the node's content stems, polarity
+   from negation cues, compared with the node's own polarity).
+3. ``opposing_grounds`` — similar questions answered from direct matches joined by a ``contradicts``
+   / ``challenges`` edge, where neither answer drew on the other's ground: the same kind of question
+   got its answer from opposite sides of a tension.
+
+Pairs are compared only when their node sets overlap (Jaccard ≥ 0.3) or share a direct match.
+Each finding says whether it crosses sessions, streams or snapshots. The check reads text, so it
+can miss paraphrased disagreement and flag a sarcastic agreement; it is a reviewer's queue, not a
+verdict.
+"""
+
+from __future__ import annotations
+
+import json
+from collections import defaultdict
+from typing import TYPE_CHECKING
+
+from .models import AuditFinding, AuditResult, LedgerEntry
+from .text import jaccard, negated, recommendation, sentences, stems
+
+if TYPE_CHECKING:
+    from .profile import Profile
+
+_COLS = ("id", "profile", "snapshot_hash", "session_id", "role", "stream", "question", "answer",
+         "llm_confidence", "graph_confidence", "confidence", "flagged", "uncertainty_reasoning",
+         "node_ids", "seed_ids", "generator", "created_at")
+
+
+def _entry(row: tuple) -> LedgerEntry:
+    d = dict(zip(_COLS, row))
+    d["flagged"] = bool(d["flagged"])
+    d["node_ids"], d["seed_ids"] = json.loads(d["node_ids"]), json.loads(d["seed_ids"])
+    return LedgerEntry(**d)
+
+
+def ledger_entries(profile: "Profile", limit: int = 50, offset: int = 0) -> list[LedgerEntry]:
+    """The ledger of the person's profile (newest last), paged."""
+    rows = profile.store.q(f"SELECT {', '.join(_COLS)} FROM ledger WHERE profile = ? ORDER BY id "
+                           "LIMIT ? OFFSET ?", (profile.ledger_profile, int(limit), int(offset)))
+    return [_entry(r) for r in rows]
+
+
+def _stance(answer: str, node_text: str, node_neg: bool) -> int:
+    """+1 the answer restates the node's stance, −1 it restates it negated, 0 it does not say."""
+    ns = stems(node_text)
+    if len(ns) < 2:
+        return 0
+    votes = 0
+    for s in sentences(answer):
+        ss = stems(s)
+        if len(ns & ss) / len(ns) >= 0.4:
+            votes += 1 if negated(s) == node_neg else -1
+    return (votes > 0) - (votes < 0)
+
+
+def audit(profile: "Profile", session_id: str | None = None, stream: str | None = None) -> AuditResult:
+    cfg = profile.config
+    rows = profile.store.q(f"SELECT {', '.join(_COLS)} FROM ledger WHERE profile = ? ORDER BY id",
+                           (profile.ledger_profile,))
+    entries = [_entry(r) for r in rows]
+    g = profile.graph()
+    node_text: dict[str, tuple[str, bool]] = {}
+
+    def text_of(nid: str) -> tuple[str, bool] | None:
+        if nid not in node_text:
+            n = profile._node_or_none(nid)
+            node_text[nid] = (n.content, negated(n.content)) if n else ("", False)
+        return node_text[nid] if node_text[nid][0] else None
+
+    index: dict[str, list[int]] = defaultdict(list)
+    findings: list[AuditFinding] = []
+    qstems = [stems(e.question) for e in entries]
+    verdict = [recommendation(e.answer) for e in entries]
+    for j, b in enumerate(entries):
+        candidates = sorted({i for nid in b.node_ids for i in index[nid]})
+        for i in candidates:
+            a = entries[i]
+            if (session_id and session_id not in (a.session_id, b.session_id)) or (
+                    stream and stream not in (a.stream, b.stream)):
+                continue
+            na, nb = set(a.node_ids), set(b.node_ids)
+            overlap = jaccard(na, nb)
+            shared_seeds = set(a.seed_ids) & set(b.seed_ids)
+            if overlap < cfg.audit_node_overlap and not shared_seeds:
+                continue
+            qsim = jaccard(qstems[i], qstems[j])
+            shared = sorted(na & nb)
+            common = dict(earlier_id=a.id, later_id=b.id, node_overlap=round(overlap, 4),
+                          question_similarity=round(qsim, 4),
+                          cross_session=a.session_id != b.session_id, cross_stream=a.stream != b.stream,
+                          snapshot_changed=a.snapshot_hash != b.snapshot_hash)
+            if qsim >= cfg.audit_question_similarity and verdict[i] * verdict[j] == -1:
+                findings.append(AuditFinding(
+                    kind="opposite_recommendation", shared_node_ids=shared,
+                    evidence=f"#{a.id} {'recommends' if verdict[i] > 0 else 'advises against'}; "
+                             f"#{b.id} {'recommends' if verdict[j] > 0 else 'advises against'} "
+                             f"(questions {qsim:.0%} alike)",
+                    score=round(qsim + overlap, 4), **common))
+            opposed = []
+            for nid in shared:
+                t = text_of(nid)
+                if t is None:
+                    continue
+                sa, sb = _stance(a.answer, *t), _stance(b.answer, *t)
+                if sa * sb == -1:
+                    opposed.append(nid)
+            if opposed:
+                findings.append(AuditFinding(
+                    kind="opposite_stance_on_node", shared_node_ids=opposed,
+                    evidence=f"#{a.id} and #{b.id} take opposite positions on "
+                             + ", ".join(f"{n} (“{node_text[n][0][:70]}”)" for n in opposed[:3]),
+                    score=round(1.0 + overlap, 4), **common))
+            if qsim >= cfg.audit_question_similarity:
+                sa_seeds, sb_seeds = a.seed_ids[:3], b.seed_ids[:3]
+                for x in sa_seeds:
+                    for y in sb_seeds:
+                        if x == y or x in sb_seeds or y in sa_seeds or x not in g or y not in g:
+                            continue
+                        rels = {d["relation_type"] for d in g.get_edge_data(x, y, default={}).values()}
+                        rels |= {d["relation_type"] for d in g.get_edge_data(y, x, default={}).values()}
+                        hit = rels & {"contradicts", "challenges"}
+                        if hit:
+                            findings.append(AuditFinding(
+                                kind="opposing_grounds", shared_node_ids=shared,
+                                evidence=f"#{a.id} rests on {x}, #{b.id} on {y}, and "
+                                         f"{x} {sorted(hit)[0]} {y}",
+                                score=round(qsim + 0.5 * overlap, 4), **common))
+        for nid in set(b.node_ids):
+            index[nid].append(j)
+    findings.sort(key=lambda f: (-f.score, f.earlier_id, f.later_id, f.kind))
+    flagged = [e for e in entries if e.flagged and (not session_id or e.session_id == session_id)
+               and (not stream or e.stream == stream)]
+    return AuditResult(profile=profile.ledger_profile, entries=len(entries), findings=findings,
+                       flagged=flagged)

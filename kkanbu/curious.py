@@ -1,0 +1,419 @@
+"""``kkanbu_curious``: a multi-turn Socratic interview, its gatekeeper, and distillation.
+
+* ``find_gaps`` ranks what the graph lacks: missing or thin load-bearing types, unexplored tensions
+  (a challenges / contradicts edge that no third node refines), nodes without a why, low-confidence
+  nodes, isolated nodes. Gaps explored by earlier interviews rank lower.
+* Each turn asks ONE question: turn 1 at value depth, turn 2 at identity depth, later turns at
+  formative depth, drilling into the same thread.
+* The ``gatekeeper`` rejects a question before it is asked when it is about surface preferences
+  (tools, editors, formats, ...), is not a single question, or has no depth; every rejection is
+  recorded with its reason. The deterministic question templates always pass it.
+* After ``curious_depth`` replies (or ``finish=True``) the thread is distilled into *pending* nodes
+  and edges; nothing enters the graph until ``ratify``.
+"""
+
+from __future__ import annotations
+
+import re
+from typing import TYPE_CHECKING, Any
+
+from . import validate as V
+from .errors import GenerationError, InvalidInputError
+from .llm import (CallableGenerator, DeterministicGenerator, GenerationRequest, OpenAICompatGenerator,
+                  as_generators, extract_json, run_chain, text_value, unit_value)
+from .models import CuriousTurn, Gap, GatekeeperVerdict, Node, NodeSpec, EdgeSpec, ProposalResult
+from .text import keywords, sentences
+
+if TYPE_CHECKING:
+    from .profile import Profile
+
+DEPTHS = ("value", "identity", "formative")
+
+SURFACE_CUES = ("editor", "ide", "vim", "emacs", "vscode", "vs code", "pycharm", "font", "theme",
+                "tabs", "spaces", "indent", "keyboard", "shortcut", "tool", "tools", "tooling",
+                "library", "libraries", "framework", "package", "format", "formatting", "file type",
+                "csv", "yaml", "markdown", "latex", "notebook", "jupyter", "pytest", "linter",
+                "git", "github", "terminal", "shell", "operating system", "laptop", "plot style",
+                "colour scheme", "color scheme", "dark mode", "programming language", "python or",
+                "naming convention", "docstring", "slack", "email")
+DEPTH_CUES = ("why", "what", "how", "matter", "believe", "value", "worth", "trust", "count",
+              "mean", "become", "researcher", "where did", "first", "experience", "hope", "real",
+              "wrong", "give up", "convince", "true")
+
+
+def gatekeeper(question: str) -> str | None:
+    """None when the question may be asked, else the reason it is rejected."""
+    q = question.strip()
+    low = " " + re.sub(r"[^a-z ]", " ", q.lower()) + " "
+    for cue in SURFACE_CUES:
+        if f" {cue} " in low:
+            return f"surface preference, not research taste (mentions {cue!r})"
+    if "?" not in q:
+        return "not a question"
+    if q.count("?") > 2:
+        return "asks several questions; ask one"
+    if len(q) > 500:
+        return f"too long ({len(q)} characters > 500)"
+    if not any(c in low for c in DEPTH_CUES):
+        return "no value, identity or formative depth (a factual or yes/no question)"
+    return None
+
+
+# --- gaps ------------------------------------------------------------------------------------------
+def find_gaps(profile: "Profile") -> list[Gap]:
+    nodes = profile.nodes(status="active")
+    g = profile.graph()
+    explored = {s.get("gap_key") for s in _past_states(profile)}
+    gaps: list[Gap] = []
+    if not nodes:
+        return [Gap(kind="empty_profile", description="the profile is empty", score=1.0)]
+    counts = {t: 0 for t in ("value", "reasoning", "pattern")}
+    for n in nodes:
+        if n.node_type in counts:
+            counts[n.node_type] += 1
+    for t, want in (("value", 3), ("reasoning", 2), ("pattern", 2)):
+        if counts[t] == 0:
+            gaps.append(Gap(kind="missing_type", node_type=t, score=1.0,
+                            description=f"no {t} node yet"))
+        elif counts[t] < want:
+            gaps.append(Gap(kind="thin_type", node_type=t, score=0.8,
+                            description=f"only {counts[t]} {t} node(s)"))
+    by_id = {n.id: n for n in nodes}
+    for u, v, d in sorted(g.edges(data=True), key=lambda e: (e[0], e[1])):
+        if d["relation_type"] in ("challenges", "contradicts"):
+            common = set(g.predecessors(u)) & set(g.predecessors(v))
+            if not common:
+                gaps.append(Gap(kind="tension", node_ids=[u, v], score=0.75,
+                                description=f"{u} {d['relation_type']} {v}, never reconciled"))
+    for n in nodes:
+        if not n.why:
+            gaps.append(Gap(kind="no_why", node_ids=[n.id], score=0.7,
+                            description=f"{n.id} has no reason recorded"))
+        if n.confidence < profile.config.low_confidence:
+            gaps.append(Gap(kind="low_confidence", node_ids=[n.id], score=0.6,
+                            description=f"{n.id} is held at only {n.confidence:.2f}"))
+        if n.id in g and g.degree(n.id) == 0:
+            gaps.append(Gap(kind="isolated", node_ids=[n.id], score=0.5,
+                            description=f"{n.id} connects to nothing"))
+    for gap in gaps:
+        if _gap_key(gap) in explored:
+            gap.score = round(gap.score - 0.5, 3)
+    gaps.sort(key=lambda x: (-x.score, x.kind, x.node_ids))
+    _ = by_id
+    return gaps
+
+
+def _gap_key(gap: Gap) -> str:
+    return f"{gap.kind}:{gap.node_type or ''}:{','.join(gap.node_ids)}"
+
+
+def _past_states(profile: "Profile") -> list[dict]:
+    import json
+
+    return [json.loads(r[0]) for r in profile.store.q(
+        "SELECT state FROM sessions WHERE profile = ? AND kind = 'curious'", (profile.name,))]
+
+
+# --- questions -------------------------------------------------------------------------------------
+def template_question(profile: "Profile", gap: Gap, depth: str, last_reply: str = "") -> str:
+    def c(i: int = 0) -> str:
+        return profile.node(gap.node_ids[i]).content.rstrip(".")
+
+    if depth == "identity":
+        gist = _gist(last_reply)
+        return (f"You said: “{gist}”. What does holding that say about the kind of researcher "
+                "you are trying to be?")
+    if depth == "formative":
+        return ("Where did that come from — what experience or result first made you believe it, "
+                "and what would it take to convince you otherwise?")
+    if gap.kind in ("empty_profile", "missing_type", "thin_type"):
+        t = gap.node_type or "value"
+        return {
+            "value": "What has to be true of a research result before you believe it is real, "
+                     "and why does that matter to you?",
+            "reasoning": "When you judge that one experiment is worth more than another, how do you "
+                         "actually reason about it — what do you weigh, and why?",
+            "pattern": "When a result surprises you, what do you habitually do next, and why do "
+                       "you trust that habit?",
+        }.get(t, "What do you value most in a piece of research, and why?")
+    if gap.kind == "tension":
+        return (f"You hold both “{c(0)}” and “{c(1)}”. When the two pull apart, which wins for you, "
+                "and why?")
+    if gap.kind == "no_why":
+        return f"You hold that “{c()}”. Why does that matter to you — what goes wrong when it is ignored?"
+    if gap.kind == "low_confidence":
+        return (f"You hold “{c()}” only tentatively. What would have to be true for you to hold it "
+                "firmly, or to give it up?")
+    return f"How does “{c()}” connect to the rest of what you believe makes research good, and why?"
+
+
+def _gist(text: str, n: int = 160) -> str:
+    first = (sentences(text) or [text])[0]
+    return first if len(first) <= n else first[: n - 1].rsplit(" ", 1)[0] + "…"
+
+
+def _parse_question(text: str) -> dict:
+    obj = extract_json(text)
+    return {"question": text_value(obj, "question")}
+
+
+def _graph_summary(profile: "Profile", limit: int = 30) -> str:
+    nodes = sorted(profile.nodes(status="active"), key=lambda n: (-n.confidence, n.id))[:limit]
+    return "\n".join(f"- [{n.id}] {n.node_type} ({n.confidence:.2f}) {n.content}" for n in nodes) or "(empty)"
+
+
+def _question_request(profile: "Profile", gap: Gap, depth: str, thread: list[dict]) -> GenerationRequest:
+    system = ("You interview a researcher to learn their research taste (values, what counts as a "
+              "real result, how they reason), never their tools, editors or formats. Ask exactly ONE "
+              f"question at {depth} depth"
+              + (" (what they value and why)" if depth == "value" else
+                 " (what the stance says about who they are as a researcher)" if depth == "identity"
+                 else " (where the stance came from: the experience that formed it)")
+              + ", drilling into the same thread. "
+              'Reply with JSON only: {"question": "..."}')
+    convo = "\n".join(f"{t['speaker']}: {t['content']}" for t in thread) or "(no turns yet)"
+    msg = (f"# Current graph\n{_graph_summary(profile)}\n\n# Gap to explore\n{gap.description}\n\n"
+           f"# The interview so far\n{convo}")
+    return GenerationRequest(purpose="curious", system=system,
+                             messages=({"role": "user", "content": msg},),
+                             expected_keys=("question",), max_tokens=200)
+
+
+class _Tagged:
+    """A generator that notes its name in ``box`` when asked (so rejections name who proposed)."""
+
+    def __init__(self, gen: Any, box: list) -> None:
+        self.gen, self.box, self.name = gen, box, gen.name
+
+    def generate(self, request: GenerationRequest):
+        self.box[0] = self.gen.name
+        return self.gen.generate(request)
+
+
+def _ask(profile: "Profile", gap: Gap, depth: str, thread: list[dict], llm: Any):
+    rejected: list[GatekeeperVerdict] = []
+    fallback_q = template_question(profile, gap, depth,
+                                   next((t["content"] for t in reversed(thread)
+                                         if t["speaker"] == "person"), ""))
+    box = [""]
+    gens: list = []
+    for gen in as_generators(llm, timeout_s=profile.config.llm_timeout_s):
+        reps = profile.config.curious_retries if isinstance(
+            gen, (CallableGenerator, OpenAICompatGenerator)) else 1
+        gens += [_Tagged(gen, box)] * reps
+    gens.append(_Tagged(DeterministicGenerator(lambda _r: {"question": fallback_q}), box))
+
+    def check(v: dict) -> str | None:
+        reason = gatekeeper(v["question"])
+        if reason:
+            rejected.append(GatekeeperVerdict(question=v["question"], accepted=False, reason=reason,
+                                              generator=box[0]))
+        return reason
+
+    out = run_chain(gens, _question_request(profile, gap, depth, thread), _parse_question, check)
+    return out, rejected
+
+
+# --- the interview ---------------------------------------------------------------------------------
+def curious_start(profile: "Profile", role: str = "operator", llm: Any = None) -> CuriousTurn:
+    profile._require_writable("curious_start")
+    gap = find_gaps(profile)[0]
+    out, rejected = _ask(profile, gap, "value", [], llm)
+    q = out.value["question"]
+    state = {"gap": gap.model_dump(), "gap_key": _gap_key(gap), "turn": 0}
+    with profile.store.tx():
+        sess = profile.start_session("curious", role=role, state=state)
+        profile._append_turns(sess.id, [("kkanbu", q, {"depth": "value", "generator": out.generator,
+                                                       "rejected": [r.model_dump() for r in rejected]})])
+    return CuriousTurn(session_id=sess.id, profile=profile.name, turn=0, depth="value", gap=gap,
+                       question=q, done=False, rejected_questions=rejected, generator=out.generator,
+                       attempts=out.attempts)
+
+
+def curious_reply(profile: "Profile", session_id: str, reply: str, finish: bool = False,
+                  llm: Any = None) -> CuriousTurn:
+    profile._require_writable("curious_reply")
+    reply = V.question(reply, "reply", V.MAX_REPLY_BYTES)
+    sess = profile.session(session_id, kind="curious")
+    if sess.status != "open":
+        raise InvalidInputError(f"curious session {session_id!r} is {sess.status}; start a new "
+                                "interview with curious_start()")
+    state = profile._session_state(session_id)
+    gap = Gap(**state["gap"])
+    turn = state["turn"] + 1
+    thread = profile._session_turns(session_id) + [{"speaker": "person", "content": reply, "detail": {}}]
+    if finish or turn >= profile.config.curious_depth:
+        props = distill_interview(profile, session_id, gap, thread, llm)
+        with profile.store.tx():
+            profile._append_turns(session_id, [("person", reply, {})], {**state, "turn": turn},
+                                  status="distilled")
+        return CuriousTurn(session_id=session_id, profile=profile.name, turn=turn, depth=None, gap=gap,
+                           question=None, done=True, proposals=props.nodes,
+                           proposal_edges=props.edges, generator=props.generator,
+                           attempts=props.attempts)
+    depth = DEPTHS[min(turn, 2)]
+    out, rejected = _ask(profile, gap, depth, thread, llm)
+    q = out.value["question"]
+    with profile.store.tx():
+        profile._append_turns(session_id, [("person", reply, {}),
+                                           ("kkanbu", q, {"depth": depth, "generator": out.generator,
+                                                          "rejected": [r.model_dump() for r in rejected]})],
+                              {**state, "turn": turn})
+    return CuriousTurn(session_id=session_id, profile=profile.name, turn=turn, depth=depth, gap=gap,
+                       question=q, done=False, rejected_questions=rejected, generator=out.generator,
+                       attempts=out.attempts)
+
+
+# --- distillation ----------------------------------------------------------------------------------
+def parse_proposals(text: str) -> dict:
+    """``{"nodes": [{content, why, node_type, confidence}], "edges": [{source, target,
+    relation_type, weight?, context?}]}``; endpoints are ``"#k"`` (k-th new node) or node ids."""
+    obj = extract_json(text)
+    nodes = obj.get("nodes")
+    if not isinstance(nodes, list) or not nodes:
+        raise GenerationError("no 'nodes' list in the reply")
+    out_nodes = []
+    for n in nodes[:20]:
+        if not isinstance(n, dict):
+            raise GenerationError(f"node {n!r:.60} is not an object")
+        nt = n.get("node_type", "value")
+        if nt not in V.NODE_TYPES:
+            raise GenerationError(f"node_type {nt!r} is not valid")
+        out_nodes.append({"content": text_value(n, "content")[: V.MAX_CONTENT_CHARS],
+                          "why": text_value(n, "why", required=False)[: V.MAX_WHY_CHARS],
+                          "node_type": nt, "confidence": unit_value(n, "confidence")})
+    edges = []
+    for e in obj.get("edges", []) or []:
+        if not isinstance(e, dict) or e.get("relation_type") not in V.RELATION_TYPES:
+            raise GenerationError(f"edge {e!r:.80} has no valid relation_type")
+        w = e.get("weight", 1.0)
+        edges.append({"source": str(e.get("source", "")), "target": str(e.get("target", "")),
+                      "relation_type": e["relation_type"],
+                      "weight": unit_value({"weight": w}, "weight"),
+                      "context": str(e.get("context", ""))[:500]})
+    return {"nodes": out_nodes, "edges": edges}
+
+
+def _check_endpoints(profile: "Profile", value: dict) -> str | None:
+    n = len(value["nodes"])
+    for e in value["edges"]:
+        for end in (e["source"], e["target"]):
+            if end.startswith("#"):
+                if not end[1:].isdigit() or int(end[1:]) >= n:
+                    return f"edge endpoint {end!r} is out of range"
+            else:
+                node = profile._node_or_none(end)
+                if node is None or node.status != "active":
+                    return f"edge endpoint {end!r} is not an active node of this profile"
+        if e["source"] == e["target"]:
+            return "self-loop edge"
+    return None
+
+
+def _specs(value: dict, meta: dict) -> list[NodeSpec]:
+    specs = [NodeSpec.model_construct(content=n["content"], why=n["why"], node_type=n["node_type"],
+                                      confidence=n["confidence"], metadata=dict(meta), edges=[])
+             for n in value["nodes"]]
+    for e in value["edges"]:
+        src = e["source"]
+        holder = specs[int(src[1:])] if src.startswith("#") else specs[0]
+        holder.edges.append(EdgeSpec.model_construct(target_id=e["target"], source_id=src,
+                                                     relation_type=e["relation_type"],
+                                                     weight=e["weight"], context=e["context"]))
+    return specs
+
+
+def propose_via_chain(profile: "Profile", request: GenerationRequest, fallback: dict, source: str,
+                      meta: dict, llm: Any) -> ProposalResult:
+    gens = as_generators(llm, timeout_s=profile.config.llm_timeout_s)
+    gens.append(DeterministicGenerator(lambda _r: fallback))
+    out = run_chain(gens, request, parse_proposals, lambda v: _check_endpoints(profile, v))
+    made = profile.propose(_specs(out.value, {**meta, "generator": out.generator}), source=source)
+    return ProposalResult(profile=profile.name, nodes=made.nodes, edges=made.edges,
+                          generator=out.generator, attempts=out.attempts)
+
+
+DISTILL_SYSTEM = (
+    "Distil the interview into a few typed nodes of the researcher's taste: each with content (the "
+    "stance, first person), why (its reason, in their words), node_type (value, reasoning, pattern, "
+    "preference, observation), confidence in [0, 1]. Add edges (supports, derives_from, refines, "
+    "generalizes, exemplifies, challenges, contradicts) between new nodes ('#0', '#1', ...) or to the "
+    'existing node ids given. Reply with JSON only: {"nodes": [...], "edges": [{"source": "#1", '
+    '"target": "#0", "relation_type": "supports"}]}')
+
+
+def deterministic_distill(gap: Gap, thread: list[dict]) -> dict:
+    """One pending node per reply: the first sentence is the stance, the rest (or a 'because'
+    clause) its why. Depth sets the type (value → gap type, identity → value, formative →
+    reasoning); habit cues make a pattern. Deeper nodes support the shallower one; the first node
+    refines (tension) or supports the gap's nodes."""
+    replies = [t["content"] for t in thread if t["speaker"] == "person"]
+    nodes, edges = [], []
+    for i, rep in enumerate(replies):
+        sents = sentences(rep) or [rep]
+        content, why = sents[0], " ".join(sents[1:])
+        m = re.search(r"\b(because|since|so that)\b(.*)", content, re.I)
+        if not why and m and len(m.group(2).strip()) > 10:
+            why = m.group(2).strip().rstrip(".")
+            content = content[: m.start()].rstrip(" ,;")
+        nt = [gap.node_type or "value", "value", "reasoning"][min(i, 2)]
+        if gap.kind in ("no_why", "low_confidence", "isolated", "tension") and i == 0:
+            nt = "reasoning"
+        if re.search(r"\b(whenever|usually|always|habit|i tend to|every time)\b", rep, re.I):
+            nt = "pattern"
+        nodes.append({"content": content[: V.MAX_CONTENT_CHARS], "why": why[: V.MAX_WHY_CHARS],
+                      "node_type": nt if nt in V.NODE_TYPES else "value", "confidence": 0.7})
+        if i:
+            edges.append({"source": f"#{i}", "target": f"#{i - 1}", "relation_type": "supports",
+                          "weight": 0.8, "context": f"{DEPTHS[min(i, 2)]}-depth answer grounding "
+                                                    "the one before"})
+    rel = "refines" if gap.kind == "tension" else "supports"
+    for nid in gap.node_ids:
+        edges.append({"source": "#0", "target": nid, "relation_type": rel, "weight": 0.8,
+                      "context": f"interview on the gap: {gap.description}"})
+    return {"nodes": nodes, "edges": edges}
+
+
+def distill_interview(profile: "Profile", session_id: str, gap: Gap, thread: list[dict],
+                      llm: Any) -> ProposalResult:
+    convo = "\n".join(f"{t['speaker']}: {t['content']}" for t in thread)
+    req = GenerationRequest(purpose="distill", system=DISTILL_SYSTEM, max_tokens=900,
+                            messages=({"role": "user", "content":
+                                       f"# Gap\n{gap.description} (nodes: {gap.node_ids})\n\n"
+                                       f"# Interview\n{convo}"},), expected_keys=("nodes", "edges"))
+    return propose_via_chain(profile, req, deterministic_distill(gap, thread),
+                             f"kkanbu_curious:{session_id}",
+                             {"session": session_id, "gap": gap.description}, llm)
+
+
+def distill_answer_session(profile: "Profile", session_id: str, llm: Any = None) -> ProposalResult:
+    """An expired answer session deep enough becomes pending observations of what agents asked."""
+    turns = profile._session_turns(session_id)
+    qs = [t["content"] for t in turns if t["speaker"] == "question"]
+    used: dict[str, int] = {}
+    for t in turns:
+        for nid in t["detail"].get("node_ids", [])[:3]:
+            used[nid] = used.get(nid, 0) + 1
+    words: dict[str, int] = {}
+    for q in qs:
+        for w in keywords(q):
+            words[w] = words.get(w, 0) + 1
+    theme = ", ".join(sorted(words, key=lambda w: (-words[w], w))[:5]) or "unclear topics"
+    fallback: dict = {"nodes": [{"content": f"Agents kept asking me about {theme}.",
+                                 "why": f"distilled from answer session {session_id} "
+                                        f"({len(qs)} questions), e.g. {qs[0][:200]!r}",
+                                 "node_type": "observation", "confidence": 0.5}], "edges": []}
+    top = [n for n in sorted(used, key=lambda n: (-used[n], n))
+           if (x := profile._node_or_none(n)) is not None and x.status == "active"][:1]
+    if top:
+        fallback["edges"].append({"source": "#0", "target": top[0], "relation_type": "exemplifies",
+                                  "weight": 0.5, "context": "the stance these questions leaned on"})
+    convo = "\n".join(f"{t['speaker']}: {t['content']}" for t in turns)
+    req = GenerationRequest(purpose="distill", system=DISTILL_SYSTEM, max_tokens=900,
+                            messages=({"role": "user", "content": f"# Answer session\n{convo}"},),
+                            expected_keys=("nodes", "edges"))
+    return propose_via_chain(profile, req, fallback, f"kkanbu_answer_session:{session_id}",
+                             {"session": session_id}, llm)
+
+
+__all__ = ["gatekeeper", "find_gaps", "curious_start", "curious_reply", "Node"]
