@@ -26,7 +26,7 @@ no nor not of off on once only or other our ours out over own same she should so
 that the their theirs them then there these they this those through to too under until up very was
 we were what when where which while who whom why will with would you your yours yourself one ones
 also may might must shall us get got make made like much many thing things way really think
-need needs something anything everything better best use using used does done going
+rather need needs something anything everything better best use using used does done going
 """.split())
 
 #: words kept as question terms even though they are short or common in stances
@@ -93,7 +93,8 @@ RELATED_GROUPS: tuple[tuple[str, ...], ...] = (
     ("score", "scores", "metric", "metrics", "number", "numbers", "leaderboard", "benchmark",
      "performance", "composite", "success"),
     ("invariant", "invariance", "reusable", "competence", "skill", "capability", "general"),
-    ("breadth", "broad", "many", "comparable", "cheap", "trials", "wide"),
+    ("breadth", "broad", "many", "lots", "small", "numerous", "comparable", "cheap", "trials",
+     "wide"),
     ("seed", "seeds", "luck", "noise", "noisy", "variance", "randomness", "denoise", "denoises",
      "chance", "fluke", "replicate", "replication"),
     ("density", "densities", "clutter", "cluttered", "dense", "obstacles", "crowded", "forest"),
@@ -111,7 +112,8 @@ RELATED_GROUPS: tuple[tuple[str, ...], ...] = (
     ("failure", "failures", "collision", "collisions", "crash", "fall", "falls", "mistake",
      "timeout", "failing"),
     ("lidar", "perception", "sensor", "beams", "observation", "observations"),
-    ("efficient", "efficiency", "cost", "compute", "budget", "cheapest", "expensive"),
+    ("efficient", "efficiency", "cost", "costly", "compute", "budget", "cheapest", "expensive",
+     "slow", "big"),
     ("next", "priority", "prioritize", "direction", "choose", "pick", "worth", "promising"),
     ("novel", "novelty", "new", "fancy", "clever", "trick", "tricks"),
     ("honest", "honesty", "integrity", "retcon", "report", "reporting", "transparent"),
