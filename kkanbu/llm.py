@@ -101,7 +101,7 @@ class CallableGenerator:
                 text = asyncio.run(asyncio.wait_for(self.complete(*args), self.timeout_s))
             else:
                 raise GenerationError("async complete() called from a running event loop; "
-                                      "use the *_async variant of the library call")
+                                      "use answer_async() (the *_async variant of the library call)")
             return GenerationReply(_as_text(text), self.name)
         pool = concurrent.futures.ThreadPoolExecutor(max_workers=1)
         try:
