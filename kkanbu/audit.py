@@ -10,9 +10,9 @@ streams, and reports a finding when one of three checks fires:
 2. ``opposite_stance_on_node`` — for a node both answers used, one answer restates the node's stance
    and the other restates it negated (sentences sharing ≥ 40 % of the node's content stems, polarity
    from negation cues, compared with the node's own polarity).
-3. ``opposing_grounds`` — similar questions answered from direct matches joined by a ``contradicts``
-   / ``challenges`` edge, where neither answer drew on the other's ground: the same kind of question
-   got its answer from opposite sides of a tension.
+3. ``opposing_grounds`` — similar questions whose best direct matches (the first seed of each) are
+   different nodes joined by a ``contradicts`` / ``challenges`` edge: the same kind of question got
+   its answer from opposite sides of a tension.
 
 Pairs are compared only when their node sets overlap (Jaccard ≥ 0.3) or share a direct match.
 Each finding says whether it crosses sessions, streams or snapshots. The check reads text, so it
@@ -122,20 +122,17 @@ def audit(profile: "Profile", session_id: str | None = None, stream: str | None 
                              + ", ".join(f"{n} (“{node_text[n][0][:70]}”)" for n in opposed[:3]),
                     score=round(1.0 + overlap, 4), **common))
             if qsim >= cfg.audit_question_similarity:
-                sa_seeds, sb_seeds = a.seed_ids[:3], b.seed_ids[:3]
-                for x in sa_seeds:
-                    for y in sb_seeds:
-                        if x == y or x in sb_seeds or y in sa_seeds or x not in g or y not in g:
-                            continue
-                        rels = {d["relation_type"] for d in g.get_edge_data(x, y, default={}).values()}
-                        rels |= {d["relation_type"] for d in g.get_edge_data(y, x, default={}).values()}
-                        hit = rels & {"contradicts", "challenges"}
-                        if hit:
-                            findings.append(AuditFinding(
-                                kind="opposing_grounds", shared_node_ids=shared,
-                                evidence=f"#{a.id} rests on {x}, #{b.id} on {y}, and "
-                                         f"{x} {sorted(hit)[0]} {y}",
-                                score=round(qsim + 0.5 * overlap, 4), **common))
+                x, y = (a.seed_ids or [None])[0], (b.seed_ids or [None])[0]
+                if x and y and x != y and x in g and y in g:
+                    rels = {d["relation_type"] for d in g.get_edge_data(x, y, default={}).values()}
+                    rels |= {d["relation_type"] for d in g.get_edge_data(y, x, default={}).values()}
+                    hit = rels & {"contradicts", "challenges"}
+                    if hit:
+                        findings.append(AuditFinding(
+                            kind="opposing_grounds", shared_node_ids=shared,
+                            evidence=f"#{a.id} rests first on {x}, #{b.id} on {y}, and they are "
+                                     f"joined by {sorted(hit)[0]}",
+                            score=round(qsim + 0.5 * overlap, 4), **common))
         for nid in set(b.node_ids):
             index[nid].append(j)
     findings.sort(key=lambda f: (-f.score, f.earlier_id, f.later_id, f.kind))
