@@ -34,7 +34,7 @@ def deterministic_extract(profile: "Profile", document: str, max_nodes: int) -> 
     sents = [s for s in sentences("\n".join(lines)) if len(s) >= 25]
     nodes, skipped, seen = [], [], []
     for i, s in enumerate(sents):
-        if not STANCE.search(s):
+        if not (STANCE.search(s) or PATTERN.search(s)):
             continue
         st = stems(s)
         if any(jaccard(st, e) >= 0.6 for e in existing + seen):

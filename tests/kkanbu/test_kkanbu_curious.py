@@ -1,0 +1,144 @@
+"""Curious interviews (gaps, gatekeeper, depth), distillation into pending nodes, ingest, reflect,
+status, session expiry."""
+
+import json
+
+import pytest
+
+from kkanbu import errors as E
+from kkanbu.curious import find_gaps, gatekeeper
+
+
+@pytest.mark.parametrize("q, ok", [
+    ("Which editor do you prefer for writing experiment code?", False),
+    ("Do you like YAML or JSON config format?", False),
+    ("Which plotting library should we standardise on?", False),
+    ("Tell me about your week.", False),
+    ("What has to be true of a result before you believe it is real?", True),
+    ("Where did your distrust of tuning first come from?", True),
+])
+def test_gatekeeper(q, ok):
+    assert (gatekeeper(q) is None) == ok
+
+
+def test_gaps_on_an_empty_and_a_thin_profile(store):
+    p = store.of_who("ada")
+    assert find_gaps(p)[0].kind == "empty_profile"
+    p.learn("Mechanism over score.", node_type="value", confidence=0.4)
+    kinds = [g.kind for g in find_gaps(p)]
+    assert kinds[:2] == ["missing_type", "missing_type"]
+    assert {"thin_type", "no_why", "low_confidence", "isolated"} <= set(kinds)
+
+
+def test_interview_drills_deeper_then_distils_pending_nodes(example, state_of):
+    t0 = example.curious_start()
+    assert t0.depth == "value" and t0.question and t0.generator == "deterministic"
+    before = state_of(example)
+    t1 = example.curious_reply(t0.session_id, "I trust a result when it survives a density it "
+                               "never saw. Otherwise it is a lookup table.")
+    assert t1.depth == "identity" and "kind of researcher" in t1.question
+    t2 = example.curious_reply(t0.session_id, "I want to be someone who explains, not someone "
+                               "who reports numbers.")
+    assert t2.depth == "formative"
+    assert state_of(example)[2:] == before[2:]  # no graph change during the interview
+    t3 = example.curious_reply(t0.session_id, "An early result of mine evaporated on a new seed "
+                               "because the gain was tuning luck.")
+    assert t3.done and len(t3.proposals) == 3
+    assert all(n.status == "pending" and n.source == f"kkanbu_curious:{t0.session_id}"
+               for n in t3.proposals)
+    assert t3.proposals[2].why == "the gain was tuning luck"
+    assert sorted(example.graph().nodes) == before[2]  # nothing unratified entered the graph
+    ids = [n.id for n in t3.proposals]
+    example.ratify(accept=ids[:2], reject=ids[2:])
+    assert set(ids[:2]) <= set(example.graph().nodes) and ids[2] not in example.graph()
+    with pytest.raises(E.InvalidInputError, match="distilled"):
+        example.curious_reply(t0.session_id, "more")
+    with pytest.raises(E.InvalidQuestionError):
+        example.curious_start() and example.curious_reply("s1", "")
+
+
+def test_gatekeeper_rejects_llm_surface_question_and_records_it(example):
+    asked = []
+
+    def complete(system, messages, max_tokens):
+        asked.append(1)
+        return json.dumps({"question": "Which editor do you use for your experiments?"})
+
+    t = example.curious_start(llm=complete)
+    assert len(t.rejected_questions) == 2 and len(asked) == 2  # curious_retries
+    assert "surface preference" in t.rejected_questions[0].reason
+    assert t.rejected_questions[0].generator == "mcp_sampling"
+    assert t.generator == "deterministic" and gatekeeper(t.question) is None
+
+
+def test_llm_distillation_and_fallback_on_bad_reply(example):
+    good = json.dumps({"nodes": [
+        {"content": "I trust extrapolation, not interpolation.", "why": "lookup tables interpolate",
+         "node_type": "reasoning", "confidence": 0.8}],
+        "edges": [{"source": "#0", "target": "r-interpolation", "relation_type": "refines"}]})
+    t = example.curious_start()
+    done = example.curious_reply(t.session_id, "Interpolation proves nothing.", finish=True,
+                                 llm=lambda s, m, k: good)
+    assert done.generator == "mcp_sampling" and done.proposals[0].node_type == "reasoning"
+    assert done.proposal_edges[0].target_id == "r-interpolation"
+    t = example.curious_start()
+    bad = json.dumps({"nodes": [{"content": "x", "node_type": "belief", "confidence": 2}]})
+    done = example.curious_reply(t.session_id, "Because seeds lie.", finish=True,
+                                 llm=lambda s, m, k: bad)
+    assert done.generator == "deterministic" and "node_type 'belief'" in done.attempts[0].error
+
+
+def test_ingest_makes_pending_proposals(example, state_of):
+    doc = """# Notes on evaluation
+We ran the sweep on Tuesday.
+I believe a policy should be judged on densities it never saw, because that is where memorisation breaks.
+Whenever a score jumps I look at the rollouts first.
+The table below lists runs.
+"""
+    before = state_of(example)
+    r = example.ingest(doc, title="eval notes")
+    assert r.generator == "deterministic" and len(r.nodes) == 2
+    assert [n.node_type for n in r.nodes] == ["reasoning", "pattern"]
+    assert r.nodes[0].why == "that is where memorisation breaks"
+    assert all(n.status == "pending" for n in r.nodes)
+    assert state_of(example)[2:] == before[2:]
+    with pytest.raises(E.InvalidQuestionError):
+        example.ingest("")
+    with pytest.raises(E.InvalidQuestionError):
+        example.ingest("x" * 300_000)
+
+
+def test_reflect_surfaces_tensions(example):
+    t = example.reflect().tensions
+    edge = [x for x in t if x.kind == "edge"]
+    assert {tuple(x.node_ids) for x in edge} >= {("v-patience", "v-breadth")}
+    p = example.store.of_who("ada")
+    p.learn("Tuning hyperparameters reveals the real capability of a method.")
+    p.learn("Tuning hyperparameters never reveals the real capability of a method.")
+    assert [x.kind for x in p.reflect().tensions] == ["polarity"]
+
+
+def test_status_counts(example):
+    example.propose([{"content": "A pending idea."}], source="t")
+    example.answer("What matters?")
+    st = example.status()
+    assert st.nodes_by_status == {"active": 50, "pending": 1}
+    assert st.pending_edge_count == 0 and len(st.pending_nodes) == 1
+    assert sum(st.confidence_histogram.values()) == 50
+    assert st.sessions_total == 1 and st.ledger_entries == 1 and st.frozen is False
+
+
+def test_session_continuity_and_expiry_distillation(example, clock):
+    r1 = example.answer("Should we tune the learning rate?")
+    sid = r1.session_id
+    example.answer("And how many seeds then?", session_id=sid)
+    req = example.answer_request("Is one seed enough?", session_id=sid)
+    assert [m["role"] for m in req.messages] == ["user", "assistant", "user", "assistant", "user"]
+    example.answer("Is one seed enough?", session_id=sid)
+    clock.advance(3600)
+    r = example.answer("Unrelated later question about mechanisms?", session_id=sid)
+    assert r.session_id != sid and "expired" in r.session_note
+    assert r.distilled_sessions == [sid]
+    pend = example.status().pending_nodes
+    assert len(pend) == 1 and pend[0].node_type == "observation"
+    assert pend[0].source == f"kkanbu_answer_session:{sid}"
