@@ -12,6 +12,9 @@ class KkanbuConfig:
     depth: int = 2                 #: BFS depth from the seeds
     decay: float = 0.5             #: score multiplier per hop (times the edge weight)
     expansion_weight: float = 0.5  #: weight of related-term (expansion) matches vs original terms
+    max_query_terms: int = 10      #: original question terms searched (rarest kept)
+    max_expansion_terms: int = 16  #: related terms searched
+    expansion_doc_budget: int = 10000  #: summed document frequency allowed for related terms
     max_context_nodes: int = 24    #: nodes rendered into the prompt
     max_neighbours_per_node: int = 64  #: BFS fan-out cap per node (hubs in huge graphs)
     low_confidence: float = 0.6    #: nodes below this are tagged [low confidence]

@@ -54,8 +54,33 @@ def _search(profile: "Profile", terms: list[str], limit: int) -> dict[str, float
     return {nid: (-r) / best for nid, r in rows}
 
 
+def _doc_freq(profile: "Profile", term: str) -> int:
+    return profile.store.q("SELECT count(*) FROM nodes_fts WHERE nodes_fts MATCH ?",
+                           (f'"{term}"',))[0][0]
+
+
+def budget_terms(profile: "Profile", terms: list[str], expanded: list[str]) -> tuple[list[str], list[str]]:
+    """Bound the BM25 work (it grows with matched rows × query terms): terms absent from the index
+    are dropped; at most ``max_query_terms`` original terms are kept (rarest first); expansion terms
+    are taken in table order (closest relatives first) while their summed document frequency stays
+    within ``expansion_doc_budget``, at most ``max_expansion_terms`` of them."""
+    cfg = profile.config
+    df = {t: _doc_freq(profile, t) for t in dict.fromkeys(terms + expanded)}
+    orig = [t for t in terms if df[t]]
+    if len(orig) > cfg.max_query_terms:
+        keep = set(sorted(orig, key=lambda t: (df[t], t))[: cfg.max_query_terms])
+        orig = [t for t in orig if t in keep]
+    extra, total = [], 0
+    for t in expanded:
+        if df[t] and len(extra) < cfg.max_expansion_terms and total + df[t] <= cfg.expansion_doc_budget:
+            extra.append(t)
+            total += df[t]
+    return orig, extra
+
+
 def search_seeds(profile: "Profile", terms: list[str], expanded: list[str]) -> dict[str, float]:
     cfg = profile.config
+    terms, expanded = budget_terms(profile, terms, expanded)
     base = _search(profile, terms, cfg.seeds * 4)
     extra = _search(profile, expanded, cfg.seeds * 4)
     scores = dict(base)
