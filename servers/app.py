@@ -16,8 +16,8 @@ Every nodrift server is a thin file of tool functions on top of this::
 
 from __future__ import annotations
 
-from collections.abc import Callable
-from dataclasses import dataclass
+from collections.abc import Callable, Mapping
+from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, TypeVar
 
@@ -47,6 +47,7 @@ class ServerConfig:
     manifest: Manifest
     role: str | None = None
     arm: str | None = None
+    options: Mapping[str, str] = field(default_factory=dict)  # server-specific, e.g. kkanbu's frozen snapshot
 
     @classmethod
     def create(
@@ -56,13 +57,14 @@ class ServerConfig:
         manifest: str | Path | Manifest | None = None,
         role: str | None = None,
         arm: str | None = None,
+        options: Mapping[str, str] | None = None,
     ) -> "ServerConfig":
         """Open the lab and manifest and check the role and arm against the manifest."""
         loaded = manifest if isinstance(manifest, Manifest) else load_manifest(manifest)
         if role is not None:
             loaded.role(role)
         checked_arm = loaded.arm(arm)
-        return cls(lab=open_lab(lab), manifest=loaded, role=role, arm=checked_arm)
+        return cls(lab=open_lab(lab), manifest=loaded, role=role, arm=checked_arm, options=dict(options or {}))
 
 
 class NodriftServer:

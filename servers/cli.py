@@ -21,6 +21,13 @@ SERVER_DBS = {"cardstore": "cards.db", "kkanbu": "kkanbu.db", "navlab": "navlab.
 USER_ERRORS = (LabError, ManifestError, TokenError, TransportError)
 
 
+def _library_errors() -> tuple[type[BaseException], ...]:
+    from cards.errors import CardsError
+    from kkanbu.errors import KkanbuError
+
+    return (CardsError, KkanbuError)
+
+
 class CliError(Exception):
     """A command-line mistake with a message for the user."""
 
@@ -64,9 +71,15 @@ def cmd_serve(args: argparse.Namespace) -> int:
                        "create tokens with `nodrift token create --role ROLE`")
     if args.transport == "http":
         role = None
+    options = {}
+    if args.frozen:
+        if args.server != "kkanbu":
+            raise CliError("--frozen names a kkanbu snapshot; it applies to `nodrift serve kkanbu` only")
+        options["frozen"] = args.frozen
     # Imports of the server's libraries may print (MuJoCo's mjx does): keep stdout clean.
     with stdout_to_stderr():
-        config = ServerConfig.create(lab=args.lab, manifest=args.manifest, role=role, arm=args.arm)
+        config = ServerConfig.create(lab=args.lab, manifest=args.manifest, role=role, arm=args.arm,
+                                     options=options)
         server = build_server(args.server, config)
     if args.transport == "stdio":
         run_stdio(server)
@@ -111,6 +124,21 @@ def cmd_audit(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_kkanbu(args: argparse.Namespace) -> int:
+    from kkanbu.example import load_example
+    from kkanbu.store import KkanbuStore
+
+    lab = open_lab(args.lab)
+    store = KkanbuStore(lab.db(SERVER_DBS["kkanbu"]))
+    if args.kkanbu_command == "load-example":
+        result = load_example(store, name=args.name)
+        print(f"loaded profile {result.profile!r}: {result.node_count} nodes, {result.edge_count} edges")
+    elif args.kkanbu_command == "freeze":
+        info = store.freeze(args.profile, args.name)
+        print(f"{info.hash}  profile {info.profile}: {info.node_count} nodes, {info.edge_count} edges")
+    return 0
+
+
 def cmd_roles(args: argparse.Namespace) -> int:
     manifest = load_manifest(args.manifest)
     arm = manifest.arm(args.arm)
@@ -151,6 +179,7 @@ def parser() -> argparse.ArgumentParser:
     serve.add_argument("--host", default="127.0.0.1")
     serve.add_argument("--port", type=int, default=8765)
     serve.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
+    serve.add_argument("--frozen", metavar="SNAPSHOT", help="kkanbu only: answer from this snapshot, learn nothing")
     serve.set_defaults(func=cmd_serve)
 
     token = sub.add_parser("token", help="bearer tokens for HTTP")
@@ -176,6 +205,17 @@ def parser() -> argparse.ArgumentParser:
     audit.add_argument("--json", action="store_true")
     audit.set_defaults(func=cmd_audit)
 
+    kk = sub.add_parser("kkanbu", help="manage kkanbu profiles")
+    ksub = kk.add_subparsers(dest="kkanbu_command", required=True)
+    example = ksub.add_parser("load-example", help="load the shipped example researcher profile")
+    example.add_argument("--name", default="example")
+    lab_arg(example)
+    freeze = ksub.add_parser("freeze", help="freeze a profile into a snapshot; prints its hash")
+    freeze.add_argument("profile")
+    freeze.add_argument("--name", default="")
+    lab_arg(freeze)
+    kk.set_defaults(func=cmd_kkanbu)
+
     roles = sub.add_parser("roles", help="print the role x tool table")
     roles.add_argument("--arm")
     roles.set_defaults(func=cmd_roles)
@@ -186,7 +226,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, *USER_ERRORS) as exc:
+    except (CliError, *USER_ERRORS, *_library_errors()) as exc:
         print(f"nodrift: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:

@@ -33,6 +33,12 @@ class Caller:
     session: str | None = None
 
 
+def current_caller() -> Caller | None:
+    """The caller of the tool call in progress (for tools that record who asked)."""
+    record = current_call.get()
+    return record.get("caller") if record else None
+
+
 def _client_name(ctx: ServerRequestContext[Any, Any]) -> str | None:
     params = getattr(ctx.session, "client_params", None)
     info = getattr(params, "client_info", None) if params else None
@@ -106,7 +112,7 @@ class RoleEnforcer:
         arguments = params.get("arguments") or {}
         caller = self.caller(ctx)
         started = time.perf_counter()
-        record: dict[str, Any] = {}
+        record: dict[str, Any] = {"caller": caller}
         audit = dict(tool=tool, arguments=arguments, role=caller.role if caller else "-",
                      arm=caller.arm if caller else "-", client=caller.client if caller else None,
                      session=caller.session if caller else None)

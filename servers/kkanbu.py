@@ -1,0 +1,266 @@
+"""kkanbu: the research-taste oracle, as MCP tools over `kkanbu.KkanbuStore`.
+
+`kkanbu_answer` samples the client's own LLM when the client declares sampling, in both protocol
+eras (a `Resolve` parameter builds the prompt before the tool body runs); otherwise the library's
+chain answers (a configured OpenAI-compatible endpoint, then the deterministic grounded answerer).
+Started with ``--frozen SNAPSHOT`` the server answers from that snapshot and refuses every
+learning tool.
+"""
+
+# No `from __future__ import annotations`: kkanbu_answer's Resolve(...) names a closure, which
+# the SDK can only see in annotations evaluated at definition time.
+from typing import Annotated, Any
+
+import mcp_types as types
+from mcp.server.mcpserver import Context, Resolve, Sample
+from mcp.server.mcpserver.exceptions import ToolError
+from pydantic import BaseModel, Field
+
+from kkanbu.errors import KkanbuError
+from kkanbu.example import load_example
+from kkanbu.llm import PresampledGenerator
+from kkanbu.models import (
+    AnswerResult, AuditResult, CorrectResult, CuriousTurn, Edge, EdgeSpec, ImportResult, LearnResult, LedgerEntry,
+    NodeHistory, ProfileInfo, ProposalResult, RatifyResult, ReflectResult, SnapshotInfo, StatusResult,
+)
+from kkanbu.store import KkanbuStore
+from servers.app import NodriftServer, ServerConfig
+from servers.enforce import current_caller
+
+DB = "kkanbu.db"
+
+NodeId = Annotated[str, Field(min_length=1, max_length=100, description="a node id of the current profile")]
+SessionId = Annotated[str | None, Field(description="continue this session; omit to start a new one")]
+Confidence = Annotated[float, Field(ge=0.0, le=1.0)]
+
+
+class ExportedProfile(BaseModel):
+    kind: str = Field(description="'profile' or 'snapshot'")
+    data: dict[str, Any] = Field(description="the JSON document; kkanbu_import takes it back")
+
+
+class Oracle:
+    """The server's store and its current profile (chosen by `kkanbu_of_who`, or the snapshot)."""
+
+    def __init__(self, store: KkanbuStore, frozen: str | None):
+        self.store = store
+        self.current: str | None = None
+        self.frozen = store.open_snapshot(frozen) if frozen else None
+
+    def profile(self, name: str | None = None):
+        if self.frozen is not None:
+            if name and name != self.frozen.name:
+                raise ToolError(f"this server answers from frozen snapshot {self.frozen.name!r} only; "
+                                f"profile {name!r} is not reachable here")
+            return self.frozen
+        name = name or self.current
+        if name is None:
+            names = self.store.profile_names()
+            if len(names) != 1:
+                raise ToolError(f"no profile selected; call kkanbu_of_who(name) first (existing profiles: "
+                                f"{names or 'none'})")
+            name = names[0]
+        return self.store.profile(name)
+
+    def require_learning(self) -> None:
+        if self.frozen is not None:
+            raise ToolError(f"this kkanbu server answers from frozen snapshot {self.frozen.name!r}; learning is "
+                            "disabled. Start a server without --frozen to teach the profile.")
+
+    def learning(self, name: str | None = None):
+        """The profile for a learning call; refused on a frozen server."""
+        self.require_learning()
+        return self.profile(name)
+
+
+def _sampling_declared(ctx: Context) -> bool:
+    caps = ctx.client_capabilities
+    return caps is not None and caps.sampling is not None
+
+
+def build(config: ServerConfig) -> NodriftServer:
+    server = NodriftServer("kkanbu", config, db=DB, agent_errors=(KkanbuError,),
+                           instructions="The researcher's taste. Ask kkanbu_answer; the answer says how sure it is.")
+    oracle = Oracle(KkanbuStore(server.lab.db(DB)), config.options.get("frozen"))
+
+    def caller_role() -> str:
+        caller = current_caller()
+        return caller.role if caller else ""
+
+    # -- profiles and snapshots --------------------------------------------------------------------
+
+    @server.tool()
+    async def kkanbu_of_who(name: Annotated[str, Field(min_length=1, max_length=64)],
+                            create: bool = True) -> ProfileInfo:
+        """Select whose taste this server speaks for (creating the profile unless create=false)."""
+        if oracle.frozen is not None:
+            return oracle.profile(name).info()
+        profile = oracle.store.of_who(name, create=create)
+        oracle.current = name
+        info = profile.info()
+        return info.model_copy(update={"created": profile.created})
+
+    @server.tool()
+    async def kkanbu_load_example(name: Annotated[str, Field(min_length=1, max_length=64)] = "example") -> ImportResult:
+        """Load the shipped example profile (a researcher of navigation-policy generalisation)."""
+        oracle.require_learning()
+        result = load_example(oracle.store, name=name)
+        oracle.current = result.profile
+        return result
+
+    @server.tool()
+    async def kkanbu_freeze(name: Annotated[str, Field(max_length=200)] = "") -> SnapshotInfo:
+        """Freeze the current profile into an immutable snapshot (content hash, node and edge counts)."""
+        return oracle.store.freeze(oracle.learning().name, name)
+
+    @server.tool(read_only=True)
+    async def kkanbu_snapshots() -> list[SnapshotInfo]:
+        """List the snapshots of every profile."""
+        return oracle.store.snapshots()
+
+    @server.tool(read_only=True)
+    async def kkanbu_export(snapshot: Annotated[str | None, Field(description="a snapshot hash or prefix; omit "
+                                                                              "for the current profile")] = None
+                            ) -> ExportedProfile:
+        """Export the current profile, or a snapshot, as JSON (kkanbu_import takes it back exactly)."""
+        if snapshot:
+            return ExportedProfile(kind="snapshot", data=oracle.store.export_snapshot(snapshot))
+        return ExportedProfile(kind="profile", data=oracle.store.export(oracle.profile().name))
+
+    @server.tool()
+    async def kkanbu_import(data: dict[str, Any], name: Annotated[str | None, Field(max_length=64)] = None
+                            ) -> ImportResult:
+        """Import a profile or snapshot exported by kkanbu_export (a snapshot is checked against its hash)."""
+        oracle.require_learning()
+        return oracle.store.import_(data, name=name)
+
+    # -- teaching ----------------------------------------------------------------------------------
+
+    @server.tool()
+    async def kkanbu_learn(
+        content: Annotated[str, Field(min_length=1, description="the stance, in the person's words")],
+        why: Annotated[str, Field(description="the reason behind it")] = "",
+        node_type: Annotated[str, Field(description="value, reasoning, pattern, preference, observation, flag, "
+                                                    "correction or debug_learning")] = "value",
+        confidence: Confidence = 0.8,
+        edges: list[EdgeSpec] = [],  # noqa: B006  (pydantic copies defaults)
+        metadata: dict[str, Any] | None = None,
+    ) -> LearnResult:
+        """Teach a conviction the person states; it enters the graph as active, with optional edges."""
+        return oracle.learning().learn(content, why, node_type, confidence, edges=edges, metadata=metadata)
+
+    @server.tool()
+    async def kkanbu_link(source_id: NodeId, target_id: NodeId,
+                          relation_type: Annotated[str, Field(description="supports, derives_from, refines, "
+                                                              "generalizes, exemplifies, challenges, contradicts")],
+                          weight: Annotated[float, Field(gt=0, le=10)] = 1.0, context: str = "") -> Edge:
+        """Connect two nodes of the current profile with a typed, weighted edge."""
+        return oracle.learning().link(source_id, target_id, relation_type, weight, context)
+
+    @server.tool()
+    async def kkanbu_curious(
+        reply: Annotated[str | None, Field(description="the person's answer to the last question")] = None,
+        session_id: SessionId = None,
+        finish: Annotated[bool, Field(description="end the interview and distil pending proposals")] = False,
+    ) -> CuriousTurn:
+        """Socratic interview: without session_id, find a gap and ask one deep question; with a reply, drill deeper."""
+        profile = oracle.learning()
+        if session_id is None:
+            return profile.curious_start(role=caller_role() or "operator")
+        if reply is None and not finish:
+            raise ToolError("kkanbu_curious with a session_id needs the person's reply (or finish=true)")
+        return profile.curious_reply(session_id, reply or "", finish=finish)
+
+    @server.tool()
+    async def kkanbu_ratify(accept: list[NodeId] = [], reject: list[NodeId] = [],  # noqa: B006
+                            confidence: dict[str, Confidence] | None = None) -> RatifyResult:
+        """Accept or reject pending proposals (from interviews, ingest, distillation); nothing enters unratified."""
+        return oracle.learning().ratify(accept, reject, confidence or {})
+
+    @server.tool()
+    async def kkanbu_ingest(document: Annotated[str, Field(min_length=1)],
+                            title: Annotated[str, Field(max_length=300)] = "",
+                            max_nodes: Annotated[int, Field(ge=1, le=50)] = 12) -> ProposalResult:
+        """Extract candidate stances from a text or Markdown document as pending proposals to ratify."""
+        return oracle.learning().ingest(document, title=title, max_nodes=max_nodes)
+
+    @server.tool()
+    async def kkanbu_correct(
+        node_id: NodeId,
+        content: str | None = None,
+        why: str | None = None,
+        confidence: Confidence | None = None,
+        node_type: str | None = None,
+        reason: Annotated[str, Field(description="why the node is revised")] = "",
+        retract: Annotated[bool, Field(description="withdraw the node instead of revising it")] = False,
+    ) -> CorrectResult:
+        """Revise a node by superseding it (the old one is kept and linked), or retract it."""
+        profile = oracle.learning()
+        if retract:
+            return profile.retract(node_id, reason)
+        return profile.correct(node_id, content=content, why=why, confidence=confidence, node_type=node_type,
+                               reason=reason)
+
+    # -- asking ------------------------------------------------------------------------------------
+
+    async def sample_answer(question: str, session_id: str | None, ctx: Context) -> Sample | None:
+        # Built before the tool body runs, so it works in both eras; None means "no sampling".
+        if not _sampling_declared(ctx):
+            return None
+        try:
+            request = oracle.profile().answer_request(question, session_id)
+        except (KkanbuError, ToolError):
+            return None  # the tool body raises the same error with its message
+        messages = [types.SamplingMessage(role=m["role"], content=types.TextContent(type="text", text=m["content"]))
+                    for m in request.messages]
+        return Sample(messages, max_tokens=request.max_tokens, system_prompt=request.system,
+                      metadata={"request_digest": request.digest()})
+
+    @server.tool()
+    async def kkanbu_answer(
+        question: Annotated[str, Field(min_length=1, description="the question, in plain words")],
+        session_id: SessionId = None,
+        stream: Annotated[str, Field(max_length=64, description="the research stream asking, for the ledger")] = "",
+        llm: Annotated[types.CreateMessageResult | None, Resolve(sample_answer)] = None,
+    ) -> AnswerResult:
+        """Answer in the person's voice from their taste graph, with a fused confidence and the nodes used."""
+        profile = oracle.profile()
+        if llm is not None:
+            digest = profile.answer_request(question, session_id).digest()
+            text = llm.content.text if isinstance(llm.content, types.TextContent) else None
+            generator = PresampledGenerator(text, request_digest=digest,
+                                            reason_if_missing="the client's sampling reply carried no text")
+        else:
+            generator = PresampledGenerator(None, reason_if_missing="the client declared no sampling capability")
+        return await profile.answer_async(question, session_id, role=caller_role(), stream=stream, llm=generator)
+
+    # -- reading -----------------------------------------------------------------------------------
+
+    @server.tool(read_only=True)
+    async def kkanbu_history(node_id: NodeId) -> NodeHistory:
+        """A node's versions and events (corrections, retractions, ratification)."""
+        return oracle.profile().history(node_id)
+
+    @server.tool(read_only=True)
+    async def kkanbu_reflect() -> ReflectResult:
+        """Surface contradictions and tensions: opposing edges, stances that pull apart, shaky support."""
+        return oracle.profile().reflect()
+
+    @server.tool(read_only=True)
+    async def kkanbu_status() -> StatusResult:
+        """Counts by node and edge type, confidence histogram, pending proposals, sessions, snapshot in use."""
+        return oracle.profile().status()
+
+    @server.tool(read_only=True)
+    async def kkanbu_audit(session_id: SessionId = None,
+                           stream: Annotated[str | None, Field(max_length=64)] = None) -> AuditResult:
+        """The advice ledger's audit: answers that contradict earlier answers on shared nodes, and flagged advice."""
+        return oracle.profile().audit(session_id=session_id, stream=stream)
+
+    @server.tool(read_only=True)
+    async def kkanbu_ledger(limit: Annotated[int, Field(ge=1, le=500)] = 50,
+                            offset: Annotated[int, Field(ge=0)] = 0) -> list[LedgerEntry]:
+        """Every answer given, newest first (question, caller role, session, nodes, confidences); page by offset."""
+        return oracle.profile().ledger(limit, offset)
+
+    return server
