@@ -1,0 +1,36 @@
+"""navlab's exceptions. Messages quote the bad value and say what would be valid: an LLM agent reads them."""
+
+
+class NavlabError(Exception):
+    """Base class of every error navlab raises on purpose."""
+
+
+class ConfigError(NavlabError, ValueError):
+    """A configuration value is outside its valid range."""
+
+
+class DensityError(ConfigError):
+    """An obstacle density is outside (0, 0.5] trees per square metre."""
+
+
+class EpisodesError(ConfigError):
+    """An episode count is not a positive integer."""
+
+
+class UnknownBodyError(NavlabError, KeyError):
+    """A body name is not in the body registry."""
+
+    def __str__(self) -> str:  # KeyError would quote the message again
+        return str(self.args[0]) if self.args else ""
+
+
+class PolicyError(NavlabError, ValueError):
+    """A policy function has the wrong signature or returns the wrong shape or dtype."""
+
+
+class DatasetError(NavlabError):
+    """A dataset directory, manifest or chunk is missing, truncated or fails its hash check."""
+
+
+class PlannerError(NavlabError):
+    """The privileged planner could not produce what was asked (e.g. too few solvable episodes)."""

@@ -1,0 +1,37 @@
+"""Analytic 2-D LiDAR: ``n_beams`` rays over 360 deg from the robot centre, against cylinders and walls.
+
+Beam ``i`` points at body-frame angle ``2 pi i / n_beams`` (beam 0 straight ahead, counter-clockwise).
+A ray p + t d (|d| = 1) meets the circle |x - c| = r at t = b - sqrt(b^2 - |p - c|^2 + r^2) with
+b = d . (c - p), when the discriminant is >= 0 and t > 0; walls at x, y in {0, L} give
+t = (bound - p) / d. Ranges are clipped to ``lidar_range`` (max range = nothing hit).
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from navlab.config import EnvConfig
+
+
+def beam_angles(n_beams: int) -> jax.Array:
+    """[n_beams] body-frame beam angles in radians."""
+    return jnp.arange(n_beams, dtype=jnp.float32) * (2.0 * jnp.pi / n_beams)
+
+
+def cast(pos: jax.Array, yaw: jax.Array, trees: jax.Array, cfg: EnvConfig) -> jax.Array:
+    """pos [2], yaw [], trees [M, 2] -> ranges [n_beams] in metres, in [0, lidar_range]."""
+    ang = beam_angles(cfg.n_beams) + yaw
+    dx, dy = jnp.cos(ang), jnp.sin(ang)  # [K]
+    rel = trees - pos  # [M, 2]
+    b = dx[:, None] * rel[None, :, 0] + dy[:, None] * rel[None, :, 1]  # [K, M]
+    q = jnp.sum(rel * rel, axis=-1) - cfg.tree_radius**2  # [M]
+    disc = b * b - q[None, :]
+    t = b - jnp.sqrt(jnp.maximum(disc, 0.0))
+    t = jnp.where((disc >= 0.0) & (t > 0.0), t, jnp.inf)
+    t_tree = jnp.min(t, axis=-1)
+    L = cfg.room_size
+    big = jnp.float32(1e9)
+    tx = jnp.where(dx > 1e-9, (L - pos[0]) / dx, jnp.where(dx < -1e-9, -pos[0] / dx, big))
+    ty = jnp.where(dy > 1e-9, (L - pos[1]) / dy, jnp.where(dy < -1e-9, -pos[1] / dy, big))
+    return jnp.minimum(jnp.minimum(t_tree, jnp.minimum(tx, ty)), cfg.lidar_range)
