@@ -103,6 +103,8 @@ class ExpertConfig:
     slowdown_min: float = 0.3
     path_cells: int = 24  # cells of path extracted per step by descending the distance field
     los_margin: float = 0.15  # line of sight needs robot disc + this clear of every tree
+    safety_margin: float = 0.05  # straight-ahead probe keeps robot disc + this off trees
+    safety_horizon: float = 1.0  # s: vx <= free length ahead / horizon
 
     def replace(self, **kw: Any) -> "ExpertConfig":
         return dataclasses.replace(self, **kw)

@@ -11,7 +11,10 @@ Each step (all jit/vmap-able):
 3. command: theta_err = bearing of the lookahead point in the body frame,
    vyaw = clip(kp * theta_err, +-w_max), vx = v_max * max(cos theta_err, MAF) * slow,
    slow = clip(goal_distance / slowdown_dist, slowdown_min, 1), vy = 0.
-   MAF 0.3 = smooth always-forward expert, MAF 0.0 = stop and rotate.
+   MAF 0.3 = smooth always-forward expert, MAF 0.0 = stop and rotate;
+4. safety (ours): vx <= (clear straight-ahead length, probed up to 1 m) / ``safety_horizon``, so
+   the robot never sweeps into a tree while its heading still disagrees with the chord (the chord
+   is checked in step 2, the swept path is not); with nothing clear it rotates in place.
 """
 
 from __future__ import annotations
@@ -24,6 +27,9 @@ import jax.numpy as jnp
 from navlab import planner
 from navlab.config import ExpertConfig, default_expert_config
 from navlab.env import NavEnv, State, to_body_frame
+
+
+_PROBE = jnp.asarray([0.15, 0.3, 0.45, 0.6, 0.8, 1.0], jnp.float32)
 
 
 def segment_clear(p: jax.Array, qs: jax.Array, trees: jax.Array, dist: float) -> jax.Array:
@@ -65,6 +71,11 @@ def make_expert(env: NavEnv, config: ExpertConfig | None = None) -> Callable[[St
         vyaw = jnp.clip(ec.kp * theta, -ec.w_max, ec.w_max)
         slow = jnp.clip(d_goal / ec.slowdown_dist, ec.slowdown_min, 1.0)
         vx = ec.v_max * jnp.maximum(jnp.cos(theta), ec.maf) * slow
+        # safety: never drive further ahead than the straight line along the heading is clear
+        ahead = pos + _PROBE[:, None] * jnp.stack([jnp.cos(pose[2]), jnp.sin(pose[2])])
+        free = segment_clear(pos, ahead, trees, cfg.tree_radius + cfg.robot_radius + ec.safety_margin)
+        free_len = jnp.max(jnp.where(jnp.cumprod(free.astype(jnp.int32)).astype(bool), _PROBE, 0.0))
+        vx = jnp.minimum(vx, free_len / ec.safety_horizon)
         return jnp.stack([vx, jnp.zeros_like(vx), vyaw])
 
     return act
