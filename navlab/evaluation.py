@@ -1,0 +1,248 @@
+"""The evaluation sweep: fixed forests, any policy, per-density rates and the composite.
+
+    result = evaluate(policy_fn, params)        # 6 densities x 100 episodes, batched in one program
+    result.composite, result.per_density[0.04]["success"], result.eval_hash
+
+A policy is ``policy_fn(params, obs [75]) -> command [3]`` (jit-able, written for ONE observation;
+evaluation vmaps it), or with recurrent state ``policy_fn(params, obs, carry) -> (command, carry)``
+when ``init_carry`` is given (a pytree for one environment). Filters wrap policies the same way.
+A non-finite command ends its episode as ``invalid_action`` (a failure, reported), never clipped.
+
+Evaluation episodes come from NumPy's PCG64 with a pinned seed (``forest.sample_episode_np``), so
+they are bit-identical on CPU, GPU and across jax versions (``forests_hash``); candidates whose goal
+the planner cannot reach are skipped (deterministically) and counted in ``rejected_unsolvable``.
+``eval_hash`` is the sha256 of this module's and the simulation modules' source plus the
+configuration: equal hashes mean a byte-untouched evaluation.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import functools
+import hashlib
+import json
+import math
+import time
+from pathlib import Path
+from typing import Any, Callable
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from navlab import planner
+from navlab.config import (EVAL_DENSITIES, EnvConfig, ExpertConfig, PlannerConfig, default_config,
+                           default_planner_config, max_trees_for, validate_density)
+from navlab.env import COLLISION, FALL, INVALID_ACTION, SUCCESS, TIMEOUT, NavEnv, make_env
+from navlab.errors import EpisodesError, PlannerError, PolicyError
+from navlab.forest import Episode, episode_from_np, sample_episode_np
+
+EVAL_SEED = 20240605
+COMPOSITE_WEIGHTS = {0.01: 1.0, 0.02: 1.0, 0.04: 1.0, 0.08: 1.5, 0.12: 2.0, 0.16: 2.5}
+_HASHED_MODULES = ("config.py", "forest.py", "lidar.py", "env.py", "planner.py", "evaluation.py",
+                   "bodies/__init__.py", "bodies/base.py", "bodies/kinematic.py")
+
+
+@dataclasses.dataclass(frozen=True)
+class EvalConfig:
+    densities: tuple[float, ...] = EVAL_DENSITIES
+    episodes: int = 100
+    seed: int = EVAL_SEED
+    body: str = "kinematic"
+
+
+@dataclasses.dataclass
+class EvalResult:
+    """per_density: {density: {success, collision, timeout, fall, invalid_action (rates in [0, 1]),
+    mean_time_to_goal_s, path_length_ratio (policy / expert's planned path, successes only),
+    episodes}}; composite in percent; hashes for provenance; outcomes [D, N] raw codes."""
+
+    per_density: dict[float, dict[str, float]]
+    composite: float
+    eval_hash: str
+    forests_hash: str
+    rejected_unsolvable: dict[float, int]
+    wall_s: float
+    outcomes: np.ndarray
+
+    def to_dict(self) -> dict[str, Any]:
+        return {
+            "per_density": {str(k): v for k, v in self.per_density.items()},
+            "composite": self.composite,
+            "eval_hash": self.eval_hash,
+            "forests_hash": self.forests_hash,
+            "rejected_unsolvable": {str(k): v for k, v in self.rejected_unsolvable.items()},
+            "wall_s": self.wall_s,
+        }
+
+
+def composite(success_by_density: dict[float, float]) -> float:
+    """(S.01 + S.02 + S.04 + 1.5 S.08 + 2 S.12 + 2.5 S.16) / 9 with S in percent (input rates in [0,1])."""
+    missing = [d for d in COMPOSITE_WEIGHTS if d not in success_by_density]
+    if missing:
+        raise ValueError(f"composite needs success rates at {sorted(COMPOSITE_WEIGHTS)}; missing {missing}")
+    return sum(w * 100.0 * success_by_density[d] for d, w in COMPOSITE_WEIGHTS.items()) / 9.0
+
+
+def _validate(ec: EvalConfig) -> EvalConfig:
+    if isinstance(ec.episodes, bool) or not isinstance(ec.episodes, (int, np.integer)) or ec.episodes <= 0:
+        raise EpisodesError(f"episodes {ec.episodes!r} must be a positive integer (the sweep uses 100 per density)")
+    if not ec.densities:
+        raise EpisodesError("densities is empty; give at least one density in (0, 0.5]")
+    return dataclasses.replace(ec, densities=tuple(validate_density(d) for d in ec.densities))
+
+
+def eval_env_config(ec: EvalConfig) -> EnvConfig:
+    """One env config (padding for the densest level) so every density shares one program."""
+    return default_config().replace(body=ec.body, max_trees=max_trees_for(max(ec.densities)))
+
+
+def eval_hash(ec: EvalConfig | None = None) -> str:
+    """sha256 of the evaluation-relevant source files and the configuration."""
+    ec = _validate(ec or EvalConfig())
+    h = hashlib.sha256()
+    root = Path(__file__).parent
+    for rel in _HASHED_MODULES:
+        h.update(rel.encode() + b"\0" + (root / rel).read_bytes() + b"\0")
+    cfg = {"eval": dataclasses.asdict(ec), "env": dataclasses.asdict(eval_env_config(ec)),
+           "planner": dataclasses.asdict(default_planner_config())}
+    h.update(json.dumps(cfg, sort_keys=True, default=str).encode())
+    return h.hexdigest()
+
+
+@functools.lru_cache(maxsize=4)
+def evaluation_set(ec: EvalConfig | None = None) -> dict[str, Any]:
+    """The fixed evaluation episodes: {'episodes': Episode batched [D*N], 'density': [D*N],
+    'expert_length': [D*N] planned path lengths (m), 'rejected': {density: n}, 'hash': str}."""
+    ec = _validate(ec or EvalConfig())
+    cfg = eval_env_config(ec)
+    pcfg = default_planner_config()
+    plan_len = jax.jit(jax.vmap(lambda t, s, g: planner.path_length(planner.wavefront(t, g, cfg, pcfg), s, g, cfg, pcfg)))
+    chosen, dens, lengths, rejected = [], [], [], {}
+    for i, d in enumerate(ec.densities):
+        rng = np.random.Generator(np.random.PCG64([ec.seed, i, int(round(d * 1e6))]))
+        n_cand = ec.episodes + max(4, ec.episodes // 4)
+        cands = [sample_episode_np(rng, d, cfg) for _ in range(n_cand)]
+        stack = {k: np.stack([c[k] for c in cands]) for k in cands[0]}
+        ln = np.asarray(plan_len(jnp.asarray(stack["trees"]), jnp.asarray(stack["start"]), jnp.asarray(stack["goal"])))
+        ok = np.flatnonzero(np.isfinite(ln))
+        if len(ok) < ec.episodes:
+            raise PlannerError(f"only {len(ok)} of {n_cand} candidate episodes at density {d} are solvable; "
+                               f"lower the density or the episode count {ec.episodes}")
+        keep = ok[: ec.episodes]
+        rejected[d] = int(np.sum(~np.isfinite(ln[: keep[-1] + 1])))
+        chosen.append({k: v[keep] for k, v in stack.items()})
+        dens.append(np.full(ec.episodes, d, np.float32))
+        lengths.append(ln[keep])
+    allnp = {k: np.concatenate([c[k] for c in chosen]) for k in chosen[0]}
+    h = hashlib.sha256()
+    for k in sorted(allnp):
+        h.update(k.encode() + np.ascontiguousarray(allnp[k]).tobytes())
+    return {"episodes": episode_from_np(allnp), "density": np.concatenate(dens),
+            "expert_length": np.concatenate(lengths).astype(np.float32), "rejected": rejected,
+            "hash": h.hexdigest(), "config": cfg}
+
+
+def forests_hash(ec: EvalConfig | None = None) -> str:
+    return evaluation_set(ec)["hash"]
+
+
+def _check_policy(policy_fn: Callable, params: Any, obs_size: int, init_carry: Any) -> None:
+    obs = jax.ShapeDtypeStruct((obs_size,), jnp.float32)
+    try:
+        if init_carry is None:
+            out = jax.eval_shape(policy_fn, params, obs)
+        else:
+            out = jax.eval_shape(policy_fn, params, obs, init_carry)
+            if not (isinstance(out, tuple) and len(out) == 2):
+                raise PolicyError(f"a recurrent policy must return (command, carry); it returned {out!r}")
+            out = out[0]
+    except PolicyError:
+        raise
+    except Exception as e:  # the policy could not even be traced on one observation
+        raise PolicyError(f"policy_fn(params, obs[{obs_size}]{', carry' if init_carry is not None else ''}) "
+                          f"failed to trace: {type(e).__name__}: {e}") from e
+    shape = getattr(out, "shape", None)
+    if shape != (3,):
+        raise PolicyError(f"policy_fn must map one observation [{obs_size}] to a command [3] "
+                          f"(vx, vy, vyaw); it returned shape {shape} ({out!r})")
+    if not jnp.issubdtype(out.dtype, jnp.floating):
+        raise PolicyError(f"policy_fn must return floats; it returned dtype {out.dtype}")
+
+
+def rollout(env: NavEnv, episodes: Episode, act: Callable, carry0: Any = None, max_steps: int | None = None):
+    """Run whole episodes (batched Episode [B]) to their end. ``act(state, carry) -> (cmd, carry)``
+    for ONE env. Returns the final batched State (outcome, t, path_length per episode)."""
+    max_steps = max_steps or env.config.episode_steps
+    b = episodes.start.shape[0]
+    keys = jax.random.split(jax.random.PRNGKey(0), b)
+    s0 = jax.vmap(env.reset_to)(episodes, keys)
+    c0 = jax.tree_util.tree_map(lambda x: jnp.broadcast_to(x, (b,) + jnp.shape(x)), carry0)
+
+    def body(c):
+        s, carry, k = c
+        cmd, carry = jax.vmap(act)(s, carry)
+        return jax.vmap(env.step_frozen)(s, cmd), carry, k + 1
+
+    s, _, _ = jax.lax.while_loop(lambda c: (~jnp.all(c[0].done)) & (c[2] < max_steps), body, (s0, c0, 0))
+    return s
+
+
+def _summarise(final, es: dict, ec: EvalConfig, t0: float) -> EvalResult:
+    out = np.asarray(final.outcome).reshape(len(ec.densities), ec.episodes)
+    steps = np.asarray(final.t).reshape(out.shape)
+    plen = np.asarray(final.path_length).reshape(out.shape)
+    ref = es["expert_length"].reshape(out.shape)
+    dt = es["config"].ctrl_dt
+    per = {}
+    for i, d in enumerate(ec.densities):
+        o, ok = out[i], out[i] == SUCCESS
+        per[d] = {
+            "success": float(np.mean(ok)), "collision": float(np.mean(o == COLLISION)),
+            "timeout": float(np.mean(o == TIMEOUT)), "fall": float(np.mean(o == FALL)),
+            "invalid_action": float(np.mean(o == INVALID_ACTION)),
+            "mean_time_to_goal_s": float(np.mean(steps[i][ok]) * dt) if ok.any() else math.nan,
+            "path_length_ratio": float(np.mean(plen[i][ok] / ref[i][ok])) if ok.any() else math.nan,
+            "episodes": int(ec.episodes),
+        }
+    comp = composite({d: per[d]["success"] for d in per}) if set(COMPOSITE_WEIGHTS) <= set(per) else math.nan
+    return EvalResult(per_density=per, composite=comp, eval_hash=eval_hash(ec), forests_hash=es["hash"],
+                      rejected_unsolvable=es["rejected"], wall_s=time.time() - t0, outcomes=out)
+
+
+_COMPILED: dict = {}
+
+
+def evaluate(policy_fn: Callable, params: Any, *, episodes: int = 100,
+             densities: tuple[float, ...] = EVAL_DENSITIES, init_carry: Any = None,
+             body: str = "kinematic") -> EvalResult:
+    """Evaluate ``policy_fn`` with ``params`` on the fixed sweep (see module docstring)."""
+    t0 = time.time()
+    ec = _validate(EvalConfig(densities=tuple(densities), episodes=episodes, body=body))
+    es = evaluation_set(ec)
+    env = make_env(es["config"])
+    _check_policy(policy_fn, params, env.observation_size, init_carry)
+    key = (policy_fn, ec, init_carry is None)
+    if key not in _COMPILED:
+        if init_carry is None:
+            act = lambda p, s, c: (policy_fn(p, s.obs), c)
+        else:
+            act = lambda p, s, c: policy_fn(p, s.obs, c)
+        _COMPILED[key] = jax.jit(lambda p, eps, c0: rollout(env, eps, functools.partial(act, p), c0))
+    final = _COMPILED[key](params, es["episodes"], init_carry)
+    return _summarise(final, es, ec, t0)
+
+
+def evaluate_expert(expert_config: ExpertConfig | None = None, *, episodes: int = 100,
+                    densities: tuple[float, ...] = EVAL_DENSITIES,
+                    planner_config: PlannerConfig | None = None) -> EvalResult:
+    """Run the privileged expert on the same fixed evaluation episodes."""
+    from navlab.expert import make_expert
+
+    t0 = time.time()
+    ec = _validate(EvalConfig(densities=tuple(densities), episodes=episodes))
+    es = evaluation_set(ec)
+    env = make_env(es["config"], privileged=True, planner_config=planner_config)
+    act_e = make_expert(env, expert_config)
+    final = jax.jit(lambda eps: rollout(env, eps, lambda s, c: (act_e(s), c)))(es["episodes"])
+    return _summarise(final, es, ec, t0)
