@@ -1,7 +1,9 @@
 """Errors of the job queue; messages say what was wrong and what to do."""
 
+from navlab.errors import NavlabError
 
-class JobError(Exception):
+
+class JobError(NavlabError):
     """Base class of the job queue's errors."""
 
 

@@ -1,0 +1,117 @@
+"""Workspaces (confinement, config edits, diff), the envelope check and the review gate."""
+
+from __future__ import annotations
+
+import os
+
+import pytest
+
+from navlab.anchors import anchor_config, parse_anchor
+from navlab.envelope import check
+from navlab.review import ReviewBook, ReviewError
+from navlab.workspace import MAX_FILE_BYTES, WorkspaceError, Workspaces
+
+EVAL = "e" * 64
+
+
+@pytest.fixture
+def ws(tmp_path):
+    spaces = Workspaces(tmp_path / "workspaces")
+    spaces.create("pil-b1", "anchor:pil-control@small", anchor_config("pil-control", "small"), None)
+    return spaces
+
+
+def envelope(ws, card="pil-b1", pinned=EVAL):
+    return check(ws.config(card), workspace=ws.path(card), anchor=anchor_config("pil-control", "small"),
+                 eval_hash=EVAL, pinned_eval_hash=pinned)
+
+
+def test_new_workspace_copies_the_anchor_and_diffs_against_it(ws):
+    assert ws.diff("pil-b1") == []
+    ws.set_config("pil-b1", {"trainer.learning_rate": 3e-4, "network.encoder": "lidar-attention"})
+    assert [(d.key, d.parent, d.workspace) for d in ws.diff("pil-b1")] == [
+        ("network.encoder", "mlp", "lidar-attention"), ("trainer.learning_rate", None, 3e-4)]
+    assert envelope(ws).passed
+
+
+def test_invalid_config_change_writes_nothing(ws):
+    before = ws.content_hash("pil-b1")
+    with pytest.raises(WorkspaceError, match="seeds"):
+        ws.set_config("pil-b1", {"seeds": []})
+    with pytest.raises(WorkspaceError, match="paradigm"):
+        ws.set_config("pil-b1", {"paradigm": "telepathy"})
+    assert ws.content_hash("pil-b1") == before
+
+
+@pytest.mark.parametrize("path", ["../escape.py", "/etc/passwd", "plugins/../../x.py", ""])
+def test_paths_outside_the_workspace_are_refused(ws, path):
+    with pytest.raises(WorkspaceError):
+        ws.write_file("pil-b1", path, "x")
+
+
+def test_links_out_of_the_workspace_are_refused(ws, tmp_path):
+    os.symlink(tmp_path, ws.path("pil-b1") / "out")
+    with pytest.raises(WorkspaceError, match="outside the workspace"):
+        ws.read_file("pil-b1", "out/anything")
+
+
+def test_file_size_limit_and_managed_files(ws):
+    with pytest.raises(WorkspaceError, match="over the"):
+        ws.write_file("pil-b1", "plugins/big.py", "x" * (MAX_FILE_BYTES + 1))
+    assert not (ws.path("pil-b1") / "plugins" / "big.py").exists()
+    with pytest.raises(WorkspaceError, match="managed by navlab"):
+        ws.write_file("pil-b1", "config.toml", "stream = 'x'")
+    ws.write_file("pil-b1", "plugins/probe.py", "x = 1\n")
+    assert ws.read_file("pil-b1", "plugins/probe.py") == "x = 1\n"
+    assert [f.path for f in ws.files("pil-b1")] == ["config.toml", "parent.json", "plugins/probe.py"]
+
+
+def test_unknown_workspace_and_anchor(ws):
+    with pytest.raises(WorkspaceError, match="no workspace for card 'nope'"):
+        ws.config("nope")
+    with pytest.raises(WorkspaceError, match="unknown anchor"):
+        parse_anchor("anchor:alchemy")
+    with pytest.raises(WorkspaceError, match="already exists"):
+        ws.create("pil-b1", "anchor:pil-control", anchor_config("pil-control"), None)
+
+
+@pytest.mark.parametrize("change, failing", [
+    ({"env.density": 0.08}, "physics_arena_obstacles"),
+    ({"env.n_beams": 32}, "lidar_only_perception physics_arena_obstacles"),
+    ({"dataset.density": 0.08}, "training_density"),
+    ({"trainer.density_curriculum": 1}, "training_density"),
+    ({"network.hidden": [256, 256]}, "core_mlp"),
+    ({"dataset.transitions": 1_000_000}, "dataset_order_of_magnitude"),
+    ({"seeds": [0]}, "seed_protocol"),
+    ({"body": "hovercraft"}, "frozen_body"),
+])
+def test_each_pinned_field_changed_fails_its_check(ws, change, failing):
+    ws.set_config("pil-b1", change)
+    report = envelope(ws)
+    assert not report.passed
+    assert [c.name for c in report.failures()] == failing.split()
+
+
+def test_changed_evaluation_hash_fails(ws):
+    report = envelope(ws, pinned="f" * 64)
+    assert [c.name for c in report.failures()] == ["evaluation_byte_identical"]
+
+
+def test_plugins_touching_the_simulation_fail(ws):
+    ws.write_file("pil-b1", "plugins/ok.py", "import numpy as np\nfrom navlab.components import register\n")
+    assert envelope(ws).passed
+    ws.write_file("pil-b1", "plugins/bad.py", "from navlab.env import NavEnv\nimport navlab\nnavlab.env = None\n")
+    [failure] = envelope(ws).failures()
+    assert failure.name == "plugins" and "imports navlab.env" in failure.why and "assigns to navlab.env" in failure.why
+
+
+def test_approval_binds_to_the_content_hash(ws, tmp_path):
+    book = ReviewBook(tmp_path / "navlab.db")
+    assert not book.status("pil-b1", ws.content_hash("pil-b1")).approved
+    book.record("pil-b1", "approve", ws.content_hash("pil-b1"), "single axis, envelope passes", "code-reviewer")
+    assert book.status("pil-b1", ws.content_hash("pil-b1")).approved
+    ws.write_file("pil-b1", "plugins/late.py", "y = 2\n")
+    status = book.status("pil-b1", ws.content_hash("pil-b1"))
+    assert not status.approved and "approval is void" in status.reason
+    with pytest.raises(ReviewError, match="needs notes"):
+        book.record("pil-b1", "reject", ws.content_hash("pil-b1"), "  ", "code-reviewer")
