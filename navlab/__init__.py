@@ -7,31 +7,29 @@ Public API (see each module's docstring for shapes and specs):
     evaluate(policy_fn, params, ...) -> EvalResult evaluate_expert(...) -> EvalResult
     generate_expert_dataset(n, out_dir, ...) -> manifest   load_dataset(dir) -> dict of arrays
     render_episode(...) -> PNG path
+
+Every name is imported on first use, so `import navlab.jobs` (servers, workers) stays free of JAX.
 """
 
-from navlab.bodies import body_names, make_body
-from navlab.config import (EVAL_DENSITIES, EnvConfig, ExpertConfig, PlannerConfig, default_config,
-                           default_expert_config, default_planner_config)
-from navlab.env import NavEnv, State, make_env
-from navlab.errors import NavlabError
+import importlib
 
-__all__ = ["EVAL_DENSITIES", "EnvConfig", "ExpertConfig", "NavEnv", "NavlabError", "PlannerConfig",
-           "State", "body_names", "default_config", "default_expert_config", "default_planner_config",
-           "evaluate", "evaluate_expert", "generate_expert_dataset", "load_dataset", "make_body",
-           "make_env", "make_expert", "render_episode"]
+_WHERE = {
+    "body_names": "navlab.bodies", "make_body": "navlab.bodies",
+    "EVAL_DENSITIES": "navlab.config", "EnvConfig": "navlab.config", "ExpertConfig": "navlab.config",
+    "PlannerConfig": "navlab.config", "default_config": "navlab.config", "default_expert_config": "navlab.config",
+    "default_planner_config": "navlab.config",
+    "NavEnv": "navlab.env", "State": "navlab.env", "make_env": "navlab.env",
+    "NavlabError": "navlab.errors",
+    "evaluate": "navlab.evaluation", "evaluate_expert": "navlab.evaluation", "EvalResult": "navlab.evaluation",
+    "composite": "navlab.evaluation",
+    "generate_expert_dataset": "navlab.datasets", "load_dataset": "navlab.datasets",
+    "make_expert": "navlab.expert",
+    "render_episode": "navlab.render",
+}
+__all__ = sorted(_WHERE)
 
 
-def __getattr__(name):  # lazy: keep `import navlab` light
-    if name in ("evaluate", "evaluate_expert", "EvalResult", "composite"):
-        from navlab import evaluation
-        return getattr(evaluation, name)
-    if name in ("generate_expert_dataset", "load_dataset"):
-        from navlab import datasets
-        return getattr(datasets, name)
-    if name == "make_expert":
-        from navlab.expert import make_expert
-        return make_expert
-    if name == "render_episode":
-        from navlab.render import render_episode
-        return render_episode
-    raise AttributeError(name)
+def __getattr__(name):
+    if name not in _WHERE:
+        raise AttributeError(f"module 'navlab' has no attribute {name!r}")
+    return getattr(importlib.import_module(_WHERE[name]), name)
