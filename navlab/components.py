@@ -25,6 +25,9 @@ from pydantic import BaseModel
 from navlab.errors import NavlabError
 
 KINDS = ("encoder", "action_head", "reward_term", "filter", "diagnostic")
+#: The reward terms of appendix B that the environment computes itself (scales go in `reward`).
+BUILTIN_REWARD_TERMS = ("goal", "progress", "collision", "fall", "smoothness", "backward", "time_to_collision",
+                        "stuck", "waypoint_progress")
 
 
 class ComponentError(NavlabError):
@@ -83,6 +86,36 @@ def listing(kind: str | None = None) -> list[ComponentInfo]:
             for (k, _), c in sorted(_REGISTRY.items()) if kind in (None, k)]
 
 
+def declared(workspace: Path) -> set[tuple[str, str]]:
+    """(kind, name) pairs a workspace's plugins register, read statically (nothing is imported)."""
+    import ast
+
+    found = set()
+    for path in sorted((workspace / "plugins").glob("*.py")):
+        try:
+            tree = ast.parse(path.read_text(encoding="utf-8"))
+        except (SyntaxError, UnicodeDecodeError):
+            continue
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
+                    and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])):
+                found.add((node.args[0].value, node.args[1].value))
+    return found
+
+
+def check_names(config, workspace: Path | None) -> None:
+    """Every component a configuration names is built in or declared by the workspace's plugins."""
+    plugin = declared(workspace) if workspace is not None else set()
+    wanted = [("encoder", config.network.encoder), ("action_head", config.network.head)]
+    wanted += [("filter", f.name) for f in config.filters]
+    wanted += [("reward_term", name) for name in config.reward if name not in BUILTIN_REWARD_TERMS]
+    for kind, name in wanted:
+        if not known(kind, name) and (kind, name) not in plugin:
+            names = sorted({n for k, n in _REGISTRY if k == kind} | {n for k, n in plugin if k == kind})
+            raise ComponentError(f"unknown {kind} {name!r}; registered: {', '.join(names) or 'none'} "
+                                 "(a plugin in plugins/ may register more)")
+
+
 def load_plugins(workspace: Path, label: str) -> list[str]:
     """Import every ``plugins/*.py`` of a workspace; a plugin that raises is a clear error."""
     loaded = []
@@ -105,9 +138,9 @@ def load_plugins(workspace: Path, label: str) -> list[str]:
 
 # Built-ins that the trainers implement; registered here so configurations can name them.
 register("encoder", "mlp", description="the observation fed straight to the core MLP")(lambda: "mlp")
-register("encoder", "lidar-attention", params={"heads": "attention heads (4)", "embed": "token width (64)"},
+register("encoder", "attention", params={"heads": "attention heads (4)", "embed": "token width (64)"},
          description="beams as tokens with a learned per-token gate, pooled")(lambda: "lidar-attention")
-register("action_head", "continuous", description="tanh-rescaled command")(lambda: "continuous")
+register("action_head", "command", description="tanh-rescaled command")(lambda: "command")
 register("action_head", "categorical", params={"bins": "bins per command axis"},
          description="a categorical distribution per command axis")(lambda: "categorical")
 register("filter", "collision-cone", params={"cone_deg": "half-angle of the cone", "decel": "deceleration cap"},

@@ -18,7 +18,8 @@ from __future__ import annotations
 
 import hashlib
 import json
-import math
+import subprocess
+import sys
 from pathlib import Path
 from typing import Any
 
@@ -26,9 +27,11 @@ from pydantic import BaseModel
 
 from cards.store import CardStore
 from navlab.anchors import anchor_config, parse_anchor
-from navlab.envelope import EnvelopeReport, check
+from navlab import components
+from navlab.envelope import Check, EnvelopeReport, check
 from navlab.errors import NavlabError
 from navlab.jobs import Job, JobQueue
+from navlab.jobs.worker import PROJECT_ROOT
 from navlab.review import ApprovalStatus, Review, ReviewBook
 from navlab.workspace import ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
 
@@ -74,6 +77,33 @@ class NavLab:
             return self.workspaces.create(card_id, parent, anchor_config(stream, scale), None)
         return self.workspaces.create(card_id, parent, self.workspaces.config(parent), self.workspaces.path(parent))
 
+    def set_config(self, card_id: str, changes: dict[str, Any]) -> ExperimentConfig:
+        """Edit a workspace's configuration; unknown components are refused and nothing is written."""
+        before = self.workspaces.config(card_id)
+        config = self.workspaces.set_config(card_id, changes)
+        try:
+            components.check_names(config, self.workspaces.path(card_id))
+        except components.ComponentError:
+            self.workspaces.write_config(card_id, before)
+            raise
+        return config
+
+    def plugin_import_problems(self, card_id: str) -> list[str]:
+        """Import each plugin in a throwaway process (never in the server); report those that raise."""
+        problems = []
+        for path in sorted((self.workspaces.path(card_id) / "plugins").glob("*.py")):
+            code = "import runpy, sys; runpy.run_path(sys.argv[1], run_name='nodrift_plugin_check')"
+            try:
+                done = subprocess.run([sys.executable, "-c", code, str(path)], capture_output=True, text=True,
+                                      timeout=60, cwd=PROJECT_ROOT, stdin=subprocess.DEVNULL)
+            except subprocess.TimeoutExpired:
+                problems.append(f"{path.name} did not finish importing within 60 s")
+                continue
+            if done.returncode != 0:
+                last = (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+                problems.append(f"{path.name} raised at import: {last}")
+        return problems
+
     def anchor_of(self, card_id: str) -> ExperimentConfig:
         """The stream anchor a workspace descends from (for the dataset-size check)."""
         seen = set()
@@ -97,8 +127,15 @@ class NavLab:
 
     def envelope(self, card_id: str) -> EnvelopeReport:
         current = _eval_hash()
-        return check(self.workspaces.config(card_id), workspace=self.workspaces.path(card_id),
-                     anchor=self.anchor_of(card_id), eval_hash=current, pinned_eval_hash=self.pinned_eval_hash(current))
+        report = check(self.workspaces.config(card_id), workspace=self.workspaces.path(card_id),
+                       anchor=self.anchor_of(card_id), eval_hash=current,
+                       pinned_eval_hash=self.pinned_eval_hash(current))
+        problems = self.plugin_import_problems(card_id)
+        report.checks.append(Check(name="plugins_import", passed=not problems,
+                                   why="; ".join(problems) or "every plugin imports cleanly (checked in a separate "
+                                                              "process)"))
+        report.passed = report.passed and not problems
+        return report
 
     def review(self, card_id: str, decision: str, notes: str, reviewer: str) -> Review:
         """Approve or reject; an approval needs a passing envelope. The notes reach the card's build notes

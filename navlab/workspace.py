@@ -48,8 +48,8 @@ class NetworkSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
     hidden: list[int] = Field(default_factory=lambda: [512, 256, 128], description="core MLP (pinned)")
-    encoder: str = Field("mlp", description="'mlp' or 'lidar-attention', or a plugin encoder")
-    head: str = Field("continuous", description="'continuous' or 'categorical', or a plugin head")
+    encoder: str = Field("mlp", description="'mlp' or 'attention' (LiDAR beams as tokens), or a plugin encoder")
+    head: str = Field("command", description="'command' (tanh-rescaled) or 'categorical', or a plugin head")
 
 
 class FilterSpec(BaseModel):
@@ -210,8 +210,11 @@ class Workspaces:
             details = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
             raise WorkspaceError(f"the change {changes} makes an invalid configuration: {details}; "
                                  "nothing was written") from None
-        (path / CONFIG).write_text(config_toml(config))
+        self.write_config(card_id, config)
         return config
+
+    def write_config(self, card_id: str, config: ExperimentConfig) -> None:
+        (self._existing(card_id) / CONFIG).write_text(config_toml(config))
 
     def diff(self, card_id: str) -> list[DiffEntry]:
         """Dotted keys where the workspace's configuration differs from its parent's."""

@@ -11,34 +11,29 @@ from typing import Annotated, Literal
 
 from pydantic import Field
 
-from cards.anchors import JsonlAnchorLog
 from cards.errors import CardsError
+from cards.lab import DB_NAME, lab_anchors, open_lab_store
 from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, Design, Event, Expectation, Export, Lineage, Motivation,
     Note, NoteSpec, Progression, Proposal, ProposalSpec, Provenance, Register, SearchHit, SeedResult, Stream,
     StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec, VerifyReport,
 )
-from cards.store import CardStore
 from servers.app import NodriftServer, ServerConfig
 
-DB = "cards.db"
-ANCHORS = "card-anchors.jsonl"
+DB = DB_NAME
 
 CardId = Annotated[str, Field(description="card id, e.g. 'pil-control-b3'", min_length=1, max_length=64)]
 StreamName = Annotated[str, Field(description="stream name, e.g. 'pil-control'", min_length=1, max_length=48)]
 Format = Annotated[Literal["json", "markdown"], Field(description="export format")]
 
 
-def open_store(server: NodriftServer) -> CardStore:
-    """The lab's card store; its anchors also go to a JSONL file outside cards.db."""
-    return CardStore(server.lab.db(DB), anchor_sink=JsonlAnchorLog(server.lab.root / ANCHORS))
 
 
 def build(config: ServerConfig) -> NodriftServer:
     server = NodriftServer("cardstore", config, db=DB, agent_errors=(CardsError,),
                            instructions="Experiment cards: planning parts freeze at launch; verdicts are computed.")
-    store = open_store(server)
-    anchors = JsonlAnchorLog(server.lab.root / ANCHORS)
+    store = open_lab_store(server.lab.root)
+    anchors = lab_anchors(server.lab.root)
 
     # -- streams -------------------------------------------------------------------------------
 

@@ -17,6 +17,7 @@ from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import BaseModel, Field
 
 from cards.errors import CardsError
+from cards.lab import open_lab_store
 from navlab import components
 from navlab.anchors import STREAMS, anchor_config
 from navlab.envelope import EnvelopeReport
@@ -27,7 +28,6 @@ from navlab.lab import Launched, NavLab
 from navlab.review import ApprovalStatus, Review
 from navlab.workspace import DiffEntry, ExperimentConfig, FileInfo, WorkspaceInfo
 from servers.app import NodriftServer, ServerConfig
-from servers.cardstore import open_store
 from servers.enforce import current_caller
 
 DB = "navlab.db"
@@ -77,7 +77,7 @@ def start_workers(lab_root, count: int) -> list[subprocess.Popen]:
 def build(config: ServerConfig) -> NodriftServer:
     server = NodriftServer("navlab", config, db=DB, agent_errors=(NavlabError, CardsError),
                            instructions="Build, train and evaluate navigation policies; jobs run in workers.")
-    lab = NavLab(server.lab.root, open_store(server))
+    lab = NavLab(server.lab.root, open_lab_store(server.lab.root))
     if int(config.options.get("workers", 0) or 0) > 0:
         start_workers(server.lab.root, int(config.options["workers"]))
 
@@ -100,7 +100,7 @@ def build(config: ServerConfig) -> NodriftServer:
             description="dotted keys to values, e.g. {'trainer.learning_rate': 0.0003}; null removes a key")]
                              ) -> ExperimentConfig:
         """Edit the workspace's configuration (validated; an invalid change writes nothing)."""
-        return lab.workspaces.set_config(card_id, changes)
+        return lab.set_config(card_id, changes)
 
     @server.tool(read_only=True)
     async def nav_workspace_diff(card_id: CardId) -> list[DiffEntry]:

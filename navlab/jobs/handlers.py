@@ -13,8 +13,13 @@ from collections.abc import Callable
 
 from navlab.jobs.errors import UnknownKindError
 
-#: Built-in kinds; later modules (data generation, training, evaluation, diagnostics) add theirs.
-HANDLERS: dict[str, str] = {}
+#: Built-in kinds: the experiment pipeline (`navlab.pipeline`).
+HANDLERS: dict[str, str] = {
+    "generate-data": "navlab.pipeline:generate_data",
+    "train": "navlab.pipeline:train",
+    "evaluate": "navlab.pipeline:evaluate",
+    "diagnose": "navlab.pipeline:diagnose",
+}
 
 
 def register_kind(kind: str, target: str) -> None:

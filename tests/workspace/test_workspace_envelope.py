@@ -28,9 +28,9 @@ def envelope(ws, card="pil-b1", pinned=EVAL):
 
 def test_new_workspace_copies_the_anchor_and_diffs_against_it(ws):
     assert ws.diff("pil-b1") == []
-    ws.set_config("pil-b1", {"trainer.learning_rate": 3e-4, "network.encoder": "lidar-attention"})
+    ws.set_config("pil-b1", {"trainer.learning_rate": 3e-4, "network.encoder": "attention"})
     assert [(d.key, d.parent, d.workspace) for d in ws.diff("pil-b1")] == [
-        ("network.encoder", "mlp", "lidar-attention"), ("trainer.learning_rate", None, 3e-4)]
+        ("network.encoder", "mlp", "attention"), ("trainer.learning_rate", None, 3e-4)]
     assert envelope(ws).passed
 
 

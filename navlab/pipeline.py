@@ -1,0 +1,229 @@
+"""The experiment pipeline's job handlers: generate-data -> train -> evaluate (and diagnose).
+
+Each runs in its own job process (see `navlab.jobs`), reads its spec, reports progress and
+registers its artefacts. Evaluation writes the seed's results into the card with provenance
+(job id, checkpoint hash, evaluation hash): results reach a card only this way.
+
+Paradigms map to trainer modules; a workspace's ``trainer`` table overrides the trainer's
+defaults by field name (``steps``, ``steps_per_chunk`` and ``patience`` set its loop), and its
+``network`` sets the policy network's hidden sizes, encoder and head. IQL keeps the paper's own
+networks (actor 2 x 256, critics 3 x 256) and learns from the appendix-B reward, computed from the
+dataset's goal distances and the expert's waypoints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+import json
+import math
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from navlab.workspace import ExperimentConfig
+
+TRAINERS = {"pil-control": "navlab.train.bc", "pil-trajectory": "navlab.train.trajectory", "iql": "navlab.train.iql"}
+LOOP_KEYS = {"steps": "total_steps", "steps_per_chunk": "steps_per_chunk", "patience": "patience"}
+GOAL_DIST_M = 30.0 * math.sqrt(2.0)
+
+
+class PipelineError(Exception):
+    """A job spec the pipeline cannot run."""
+
+
+# -- configuration -------------------------------------------------------------------------------
+
+
+def trainer_module(paradigm: str):
+    if paradigm not in TRAINERS:
+        raise PipelineError(f"paradigm {paradigm!r} has no offline trainer here; offline paradigms: "
+                            f"{', '.join(TRAINERS)}")
+    return importlib.import_module(TRAINERS[paradigm])
+
+
+def trainer_config(exp: ExperimentConfig):
+    """The paradigm's default config with the workspace's overrides applied (unknown keys refused)."""
+    module = trainer_module(exp.paradigm)
+    cfg = module.default_config()
+    overrides = dict(exp.trainer)
+    loop = cfg.loop
+    for key, field in LOOP_KEYS.items():
+        if key in overrides:
+            loop = dataclasses.replace(loop, **{field: int(overrides.pop(key))})
+    if loop.steps_per_chunk > loop.total_steps:
+        loop = dataclasses.replace(loop, steps_per_chunk=loop.total_steps)
+    changes: dict[str, Any] = {"loop": loop}
+    if hasattr(cfg, "network"):
+        changes["network"] = dataclasses.replace(cfg.network, hidden=tuple(exp.network.hidden),
+                                                 encoder=exp.network.encoder,
+                                                 head=cfg.network.head if exp.paradigm == "pil-trajectory"
+                                                 else exp.network.head)
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise PipelineError(f"trainer keys {unknown} are not fields of the {exp.paradigm} trainer; valid: "
+                            f"{sorted(fields - {'loop', 'network', 'networks'}) + sorted(LOOP_KEYS)}")
+    for key, value in overrides.items():
+        current = getattr(cfg, key)
+        changes[key] = tuple(value) if isinstance(current, tuple) else type(current)(value) \
+            if isinstance(current, (int, float)) and not isinstance(current, bool) else value
+    return dataclasses.replace(cfg, **changes)
+
+
+def policy_spec(exp: ExperimentConfig, cfg):
+    return cfg.networks.actor if exp.paradigm == "iql" else cfg.network
+
+
+def make_policy(exp: ExperimentConfig, cfg):
+    """policy_fn(params, obs) -> command for the paradigm, wrapped by the configured filters in order."""
+    module = trainer_module(exp.paradigm)
+    if exp.paradigm == "pil-trajectory":
+        policy = module.make_policy_fn(cfg.network, cfg.pure_pursuit)
+    elif exp.paradigm == "iql":
+        policy = module.make_policy_fn(cfg.networks.actor)
+    else:
+        policy = module.make_policy_fn(cfg.network, cfg.categorical_mode)
+    if exp.filters:
+        from navlab.filters import load_filter
+
+        for spec in exp.filters:
+            policy = load_filter(spec.name, spec.params or None).wrap(policy)
+    return policy
+
+
+def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The arrays the trainer reads; IQL gets the appendix-B reward terms instead of the PPO reward."""
+    keys = {"pil-control": ["obs", "action"], "pil-trajectory": ["obs", "waypoints"],
+            "iql": ["obs", "action", "next_obs", "done"]}[exp.paradigm]
+    out = {k: data[k] for k in keys}
+    if exp.paradigm == "iql":
+        out["goal_dist"] = data["obs"][:, 0] * GOAL_DIST_M
+        out["next_goal_dist"] = data["next_obs"][:, 0] * GOAL_DIST_M
+        out["waypoint_dist"] = np.linalg.norm(data["waypoints"], axis=-1).min(axis=-1)
+    return out
+
+
+# -- handlers ------------------------------------------------------------------------------------
+
+
+def generate_data(ctx) -> dict:
+    """Expert demonstrations for a dataset spec; an existing, verifying dataset is reused."""
+    from navlab.datasets import generate_expert_dataset, load_manifest
+    from navlab.config import default_expert_config
+
+    spec = ctx.spec
+    out = Path(spec["dataset_dir"])
+    if (out / "manifest.json").exists():
+        manifest = load_manifest(out)
+        ctx.log.info("reusing dataset %s (%d transitions)", out, manifest["n_transitions"])
+    else:
+        ctx.progress(0.01, f"generating {spec['transitions']} expert transitions")
+        manifest = generate_expert_dataset(int(spec["transitions"]), out, density=float(spec["density"]),
+                                           seed=int(spec["seed"]),
+                                           expert_config=default_expert_config().replace(maf=float(spec["maf"])))
+    ctx.artefact(out / "manifest.json", "dataset-manifest")
+    ctx.progress(1.0, f"{manifest['n_transitions']} transitions")
+    return {"dataset_dir": str(out), "n_transitions": manifest["n_transitions"],
+            "expert_outcomes": manifest.get("expert_outcomes"), "wall_s": manifest.get("wall_s")}
+
+
+def _job_result(ctx, job_id: str) -> dict:
+    job = ctx.queue.get(job_id)
+    if job.state != "succeeded" or not job.result:
+        raise PipelineError(f"job {job_id} is {job.state}; this job needs its result")
+    return job.result
+
+
+def train(ctx) -> dict:
+    """Train one seed of the card's configuration; the best policy is saved with its hash."""
+    import jax
+
+    from navlab import components
+    from navlab.checkpoints import save_checkpoint
+    from navlab.datasets import load_dataset
+    from navlab.train.common import fit
+
+    exp = ExperimentConfig.model_validate(ctx.spec["config"])
+    seed = int(ctx.spec["seed"])
+    if ctx.spec.get("workspace"):
+        components.load_plugins(Path(ctx.spec["workspace"]), ctx.spec.get("card_id") or "workspace")
+    cfg = trainer_config(exp)
+    data_dir = _job_result(ctx, ctx.spec["data_job"])["dataset_dir"]
+    data = offline_data(exp, load_dataset(data_dir))
+    trainer = trainer_module(exp.paradigm).make_trainer(cfg, data)
+
+    def progress(report) -> bool:
+        ctx.progress(report.step / report.total_steps,
+                     f"step {report.step}/{report.total_steps} loss {report.loss:.4g}"
+                     + (f" val {report.val_loss:.4g}" if report.val_loss is not None else ""),
+                     rate=report.samples_per_s)
+        return False
+
+    result = fit(trainer, jax.random.PRNGKey(seed), progress=progress, checkpoint_dir=ctx.run_dir / "state")
+    path = ctx.run_dir / "policy.npz"
+    metrics = {"steps": result.steps, "best_step": result.best_step, "best_val_loss": result.best_val_loss,
+               "stop_reason": result.stop_reason, "wall_s": result.wall_s}
+    digest = save_checkpoint(path, result.params, kind=exp.paradigm, network=policy_spec(exp, cfg), config=cfg,
+                             metrics=metrics)
+    ctx.artefact(path, "policy")
+    return {"checkpoint": str(path), "checkpoint_hash": digest, **metrics}
+
+
+def load_policy(exp: ExperimentConfig, checkpoint: str):
+    """(policy_fn, params) of a saved policy; a checkpoint of another network is refused."""
+    import jax
+
+    from navlab.checkpoints import load_checkpoint
+    from navlab.nets import make_network, normalizer_identity
+
+    cfg = trainer_config(exp)
+    spec = policy_spec(exp, cfg)
+    template = {"net": make_network(spec).init(jax.random.PRNGKey(0)), "obs_norm": normalizer_identity()}
+    loaded = load_checkpoint(checkpoint, template, kind=exp.paradigm, network=spec)
+    return make_policy(exp, cfg), loaded.state, loaded.sha256
+
+
+def evaluate(ctx) -> dict:
+    """The pinned six-density sweep of a trained seed; the results go into the card with provenance."""
+    from navlab.evaluation import evaluate as sweep
+
+    exp = ExperimentConfig.model_validate(ctx.spec["config"])
+    trained = _job_result(ctx, ctx.spec["train_job"])
+    ctx.progress(0.05, "compiling the evaluation sweep")
+    policy_fn, params, checkpoint_hash = load_policy(exp, trained["checkpoint"])
+    episodes = int(ctx.spec.get("episodes", 100))
+    result = sweep(policy_fn, params, episodes=episodes, body=exp.body)
+    (ctx.run_dir / "evaluation.json").write_text(json.dumps(result.to_dict(), indent=1, sort_keys=True))
+    np.save(ctx.run_dir / "outcomes.npy", result.outcomes)
+    ctx.artefact(ctx.run_dir / "evaluation.json", "evaluation")
+    ctx.artefact(ctx.run_dir / "outcomes.npy", "outcomes")
+    card_id = ctx.spec.get("card_id")
+    if card_id:
+        record_in_card(ctx, card_id, int(ctx.spec["seed"]), result, episodes, checkpoint_hash)
+    ctx.progress(1.0, f"composite {result.composite:.2f}")
+    return {"composite": result.composite, "per_density": result.to_dict()["per_density"],
+            "eval_hash": result.eval_hash, "checkpoint_hash": checkpoint_hash}
+
+
+def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoint_hash: str) -> None:
+    from cards.lab import open_lab_store
+
+    densities = []
+    for density, rates in sorted(result.per_density.items()):
+        n = int(rates.get("episodes", episodes))
+        counts = {k: int(round(rates.get(k, 0.0) * n)) for k in ("success", "collision", "timeout", "fall")}
+        # invalid_action (a NaN command) is a failure; the card has no column for it, so it counts as timeout.
+        counts["timeout"] += n - sum(counts.values())
+        densities.append({"density": float(density), "episodes": n, **counts})
+    open_lab_store(ctx.lab_root).record_results(card_id, {"seed": seed, "densities": densities},
+                         provenance={"job_id": ctx.job.id, "checkpoint_hash": checkpoint_hash,
+                                     "eval_config_hash": result.eval_hash})
+
+
+def diagnose(ctx) -> dict:
+    """A named diagnostic of a trained seed (see `navlab.diagnostics`)."""
+    from navlab.diagnostics import run_diagnostic
+
+    return run_diagnostic(ctx)

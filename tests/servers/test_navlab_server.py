@@ -1,0 +1,146 @@
+"""navlab over MCP in-process: workspace -> edit -> envelope -> approve -> launch, and every refusal."""
+
+from __future__ import annotations
+
+import pytest
+from mcp import Client
+
+from cards.store import CardStore
+from servers.app import ServerConfig
+from servers.cli import build_server
+from tests.servers.support import ERAS
+
+pytestmark = pytest.mark.anyio
+
+PLANNING = {
+    "motivation": {"text": "Does a wider lookahead of history help at high density?"},
+    "design": {"axis": {"name": "trainer.learning_rate", "from": "1e-3", "to": "3e-4"},
+               "seed_plan": {"seeds": [0, 1, 2]}},
+    "expectation": {"prediction": "Composite rises.", "clause": {
+        "prose": "falsified unless composite exceeds the anchor", "metric": "composite", "comparator": ">",
+        "threshold": 0.0, "reference": "anchor", "aggregation": "mean"}},
+}
+
+
+def make_card(lab, card="pil-control-b1"):
+    store = CardStore(lab / "cards.db")
+    store.create_stream({"name": "pil-control", "paradigm": "PIL control"})
+    store.create_card({"stream": "pil-control", "batch": 1, "title": "lower lr", "card_id": card})
+    store.write_planning(card, **PLANNING)
+    return store
+
+
+class Roles:
+    def __init__(self, lab, era):
+        self.lab, self.era = lab, era
+
+    async def call(self, role, tool, **arguments):
+        server = build_server("navlab", ServerConfig.create(lab=self.lab, role=role))
+        async with Client(server.mcp, mode=self.era) as client:
+            return await client.call_tool(tool, arguments)
+
+    async def ok(self, role, tool, **arguments):
+        result = await self.call(role, tool, **arguments)
+        assert not result.is_error, result.content[0].text
+        return result.structured_content
+
+    async def refused(self, role, tool, fragment, **arguments):
+        result = await self.call(role, tool, **arguments)
+        assert result.is_error, f"{tool} should have failed"
+        assert fragment in result.content[0].text, result.content[0].text
+        return result.content[0].text
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_workspace_to_launch(lab, era):
+    lab.mkdir(parents=True)
+    store = make_card(lab)
+    R = Roles(lab, era)
+    card = "pil-control-b1"
+    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    await R.ok("experiment-builder", "nav_config_set", card_id=card, changes={"trainer.learning_rate": 3e-4})
+    diff = (await R.ok("code-reviewer", "nav_workspace_diff", card_id=card))["result"]
+    assert [d["key"] for d in diff] == ["trainer.learning_rate"]
+    await R.refused("maintainer", "nav_launch", "not reviewed yet", card_id=card)
+    envelope = await R.ok("code-reviewer", "nav_envelope_check", card_id=card)
+    assert envelope["passed"], envelope
+    await R.ok("code-reviewer", "nav_review", card_id=card, decision="approve", notes="one axis; envelope passes")
+    launched = await R.ok("maintainer", "nav_launch", card_id=card)
+    kinds = [j["kind"] for j in launched["jobs"]]
+    assert kinds == ["generate-data", "train", "evaluate"] and launched["seeds"] == [0]
+    assert store.get(card).stage == "running" and store.get(card).planning_hash == launched["planning_hash"]
+    assert "review: approved by code-reviewer" in store.get(card).results.build_notes[0].text
+    await R.refused("maintainer", "nav_launch", "is in stage 'running'", card_id=card)
+    await R.refused("maintainer", "nav_launch_replicates", "not evaluated yet", card_id=card)
+    queue = await R.ok("maintainer", "nav_queue", card_id=card)
+    assert queue["total"] == 3
+    cancelled = await R.ok("maintainer", "nav_job_cancel", job_id=launched["jobs"][2]["id"])
+    assert cancelled["state"] == "cancelled"
+    await R.refused("maintainer", "nav_job_cancel", "already cancelled", job_id=launched["jobs"][2]["id"])
+    await R.refused("experiment-debugger", "nav_relaunch", "append a debug note", job_id=launched["jobs"][2]["id"])
+    store.append_note(card, {"kind": "debug", "text": "cancelled by mistake; relaunching"})
+    relaunched = await R.ok("experiment-debugger", "nav_relaunch", job_id=launched["jobs"][2]["id"])
+    assert relaunched["state"] == "queued"
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_bad_input_is_refused_and_changes_nothing(lab, era):
+    lab.mkdir(parents=True)
+    make_card(lab)
+    R = Roles(lab, era)
+    card = "pil-control-b1"
+    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    before = (await R.ok("experiment-builder", "nav_workspace_get", card_id=card))["content_hash"]
+    await R.refused("experiment-builder", "nav_file_write", "leaves the workspace", card_id=card,
+                    path="../../cards.db", text="x")
+    await R.refused("experiment-builder", "nav_file_write", "must be relative", card_id=card, path="/etc/x", text="x")
+    await R.refused("experiment-builder", "nav_file_write", "over the 1000000-byte limit", card_id=card,
+                    path="plugins/huge.py", text="x" * 1_000_001)
+    await R.refused("experiment-builder", "nav_config_set", "unknown encoder 'transformer-xl'", card_id=card,
+                    changes={"network.encoder": "transformer-xl"})
+    await R.refused("experiment-builder", "nav_config_set", "invalid configuration", card_id=card,
+                    changes={"dataset.transitions": -5})
+    assert (await R.ok("experiment-builder", "nav_workspace_get", card_id=card))["content_hash"] == before
+    # A pinned field changed: the envelope says which, and approval is refused.
+    await R.ok("experiment-builder", "nav_config_set", card_id=card, changes={"dataset.density": 0.08})
+    envelope = await R.ok("code-reviewer", "nav_envelope_check", card_id=card)
+    assert [c["name"] for c in envelope["checks"] if not c["passed"]] == ["training_density"]
+    await R.refused("code-reviewer", "nav_review", "the envelope fails (training_density", card_id=card,
+                    decision="approve", notes="looks fine")
+    await R.refused("maintainer", "nav_launch", "not reviewed yet", card_id="pil-control-b1")
+    await R.refused("maintainer", "nav_job_status", "no job 'job-404'", job_id="job-404")
+    await R.refused("experiment-starter", "nav_workspace_create", "already exists", card_id=card,
+                    parent="anchor:pil-control@small")
+
+
+async def test_plugin_that_raises_at_import_fails_the_envelope(lab):
+    lab.mkdir(parents=True)
+    make_card(lab)
+    R = Roles(lab, "auto")
+    card = "pil-control-b1"
+    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    await R.ok("experiment-builder", "nav_file_write", card_id=card, path="plugins/broken.py",
+               text="raise RuntimeError('half-written plugin')\n")
+    envelope = await R.ok("code-reviewer", "nav_envelope_check", card_id=card)
+    [failure] = [c for c in envelope["checks"] if not c["passed"]]
+    assert failure["name"] == "plugins_import" and "half-written plugin" in failure["why"]
+
+
+async def test_approval_is_void_after_a_change(lab):
+    lab.mkdir(parents=True)
+    make_card(lab)
+    R = Roles(lab, "auto")
+    card = "pil-control-b1"
+    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    await R.ok("code-reviewer", "nav_review", card_id=card, decision="approve", notes="ok")
+    await R.ok("experiment-builder", "nav_file_write", card_id=card, path="plugins/late.py", text="x = 1\n")
+    await R.refused("maintainer", "nav_launch", "approval is void", card_id=card)
+
+
+async def test_dashboard_resource(lab):
+    lab.mkdir(parents=True)
+    make_card(lab)
+    server = build_server("navlab", ServerConfig.create(lab=lab, role="maintainer"))
+    async with Client(server.mcp) as client:
+        text = (await client.read_resource("navlab://dashboard")).contents[0].text
+    assert text.startswith("# navlab dashboard") and "queued: 0" in text
