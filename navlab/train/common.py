@@ -373,8 +373,7 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
             err = NonFiniteLossError(
                 f"{trainer.kind}: non-finite {bad_names} between steps {chunk * loop.steps_per_chunk} "
                 f"and {step}; the run was stopped and {where}. Lower the learning rate "
-                f"(now {getattr(trainer.config, 'learning_rate', '?')}) or check the data and restart; "
-                f"the checkpoint keeps the last good parameters.")
+                f"(now {getattr(trainer.config, 'learning_rate', '?')}) or check the data, then restart.")
             err.last_good_state = state
             err.step = chunk * loop.steps_per_chunk
             raise err
