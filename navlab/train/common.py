@@ -104,6 +104,7 @@ class LoopConfig:
     patience: int = 20
     min_delta: float = 0.0
     checkpoint_every_chunks: int = 10
+    scan_unroll: int = 1
 
     def validate(self) -> "LoopConfig":
         """Raise :class:`ConfigError` on an out-of-range value; return self."""
@@ -113,6 +114,8 @@ class LoopConfig:
             raise ConfigError(f"steps_per_chunk {self.steps_per_chunk!r} must be a positive int")
         if self.patience < 1:
             raise ConfigError(f"patience {self.patience!r} must be ≥ 1 evaluation")
+        if self.scan_unroll < 1:
+            raise ConfigError(f"scan_unroll {self.scan_unroll!r} must be ≥ 1")
         if self.checkpoint_every_chunks < 1:
             raise ConfigError(f"checkpoint_every_chunks {self.checkpoint_every_chunks!r} must be ≥ 1")
         return self
@@ -424,16 +427,26 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
                        checkpoint=str(ckpt_path) if ckpt_path else None)
 
 
-def scan_chunk(update: Callable[[Any, jax.Array], tuple[Any, dict]], steps: int):
-    """Turn a one-step ``update(state, key) -> (state, metrics)`` into K steps under one ``lax.scan``.
+PREGATHER_BYTES = 1 << 29  # pre-gather a whole chunk's minibatches when they fit in 512 MiB
 
-    Returns ``chunk(state, key) -> (state, metrics {name: [K]})``; step k uses ``fold_in(key, k)``.
+
+def scan_updates(update: Callable[[Any, dict], tuple[Any, dict]], state: Any, data: dict[str, jax.Array],
+                 key: jax.Array, steps: int, batch_size: int, unroll: int = 1) -> tuple[Any, dict]:
+    """Run ``steps`` updates ``update(state, batch) -> (state, metrics)`` in one ``lax.scan``.
+
+    Minibatches are rows drawn uniformly with replacement. When the chunk's minibatches fit in
+    :data:`PREGATHER_BYTES`, all of them are drawn and gathered before the scan ([K, B, ...], one
+    random draw and one gather per chunk instead of per step), else each step gathers its own.
+    Returns (state, metrics {name: [K]}).
     """
+    n = next(iter(data.values())).shape[0]
+    row_bytes = sum(int(np.prod(v.shape[1:])) * v.dtype.itemsize for v in data.values())
+    if steps * batch_size * row_bytes <= PREGATHER_BYTES:
+        idx = jax.random.randint(key, (steps, batch_size), 0, n)
+        batches = {k: v[idx] for k, v in data.items()}
+        return jax.lax.scan(update, state, batches, unroll=unroll)
 
-    def chunk(state, key):
-        def body(s, k):
-            return update(s, jax.random.fold_in(key, k))
+    def body(s, k):
+        return update(s, sample_batch(data, jax.random.fold_in(key, k), batch_size))
 
-        return jax.lax.scan(body, state, jnp.arange(steps))
-
-    return chunk
+    return jax.lax.scan(body, state, jnp.arange(steps), unroll=unroll)

@@ -30,7 +30,7 @@ from navlab.losses import (awr_actor_loss, awr_weights, double_q_loss, expectile
 from navlab.nets import (OBS_DIM, NetworkSpec, clip_command, command_to_unit, gaussian_log_prob,
                          make_network, normalize, normalizer_fit, normalizer_identity, unit_to_command)
 from navlab.train.common import (LoopConfig, Trainer, batched_mean, check_batch, make_optimizer,
-                                 make_pure_train, pytree_dataclass, sample_batch, split_dataset,
+                                 make_pure_train, pytree_dataclass, scan_updates, split_dataset,
                                  to_device, validate_dataset)
 from navlab.train.errors import ConfigError, DatasetError
 
@@ -193,8 +193,7 @@ def make_trainer(config: IQLConfig, data) -> Trainer:
         q = q_both(state.critics, obs_n, batch["action"])
         return q_t - v, q - y[None]
 
-    def update(state: IQLState, key: jax.Array, d: dict):
-        batch = sample_batch(d, key, config.batch_size)
+    def update(state: IQLState, batch: dict):
         obs_n = normalize(state.obs_norm, batch["obs"])
         next_n = normalize(state.obs_norm, batch["next_obs"])
         act_u = jnp.clip(command_to_unit(batch["action"]), -1.0 + 1e-4, 1.0 - 1e-4)
@@ -245,10 +244,7 @@ def make_trainer(config: IQLConfig, data) -> Trainer:
 
     @jax.jit
     def train_chunk(state, key, d):
-        def body(s, k):
-            return update(s, jax.random.fold_in(key, k), d)
-
-        return jax.lax.scan(body, state, jnp.arange(steps))
+        return scan_updates(update, state, d, key, steps, config.batch_size, config.loop.scan_unroll)
 
     evaluate = None
     if val_data is not None:

@@ -13,7 +13,7 @@ import jax.numpy as jnp
 
 from navlab.nets import OBS_DIM, NetworkSpec, make_network, normalize, normalizer_fit, normalizer_identity
 from navlab.train.common import (LoopConfig, Trainer, TrainingState, batched_mean, check_batch,
-                                 make_optimizer, sample_batch, split_dataset, to_device, validate_dataset)
+                                 make_optimizer, scan_updates, split_dataset, to_device, validate_dataset)
 from navlab.train.errors import ConfigError
 
 
@@ -59,9 +59,8 @@ def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: st
         pred = predict({"net": net_params, "obs_norm": norm}, batch["obs"])
         return jnp.mean(row_loss(pred, batch[target_key]))
 
-    def update(state: TrainingState, key: jax.Array, d: dict) -> tuple[TrainingState, dict]:
-        # 1. sample a minibatch; 2. gradient of the loss; 3. Adam step (warmup + cosine)
-        batch = sample_batch(d, key, config.batch_size)
+    def update(state: TrainingState, batch: dict) -> tuple[TrainingState, dict]:
+        # 1. gradient of the loss on the minibatch; 2. Adam step (warmup + cosine)
         loss, grads = jax.value_and_grad(loss_fn)(state.params["net"], state.params["obs_norm"], batch)
         updates, opt_state = optimizer.update(grads, state.opt_state, state.params["net"])
         net_params = jax.tree_util.tree_map(lambda p, u: p + u, state.params["net"], updates)
@@ -73,10 +72,7 @@ def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: st
 
     @jax.jit
     def train_chunk(state, key, d):
-        def body(s, k):
-            return update(s, jax.random.fold_in(key, k), d)
-
-        return jax.lax.scan(body, state, jnp.arange(steps))
+        return scan_updates(update, state, d, key, steps, config.batch_size, config.loop.scan_unroll)
 
     evaluate = None
     if val_data is not None:
