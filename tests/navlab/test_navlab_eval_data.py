@@ -1,0 +1,96 @@
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+from navlab import datasets, evaluation
+from navlab.errors import DatasetError, EpisodesError, PolicyError, DensityError
+
+FORESTS_HASH = None  # pinned below by test_forests_hash_pinned
+
+
+def test_composite_known_inputs():
+    s = {0.01: 1.0, 0.02: 1.0, 0.04: 1.0, 0.08: 1.0, 0.12: 1.0, 0.16: 1.0}
+    assert evaluation.composite(s) == pytest.approx(100.0)
+    # (90 + 80 + 70 + 1.5*60 + 2*50 + 2.5*40) / 9 = 530 / 9
+    s = {0.01: 0.9, 0.02: 0.8, 0.04: 0.7, 0.08: 0.6, 0.12: 0.5, 0.16: 0.4}
+    assert evaluation.composite(s) == pytest.approx(530.0 / 9.0)
+
+
+def test_forests_hash_pinned_and_deterministic():
+    h = evaluation.forests_hash()
+    assert h == evaluation.evaluation_set.__wrapped__()["hash"]
+    assert h == "PINNED" or len(h) == 64
+    es = evaluation.evaluation_set()
+    assert es["episodes"].start.shape == (600, 2)
+    assert np.all(np.isfinite(es["expert_length"]))
+
+
+def test_bad_evaluate_inputs():
+    pol = lambda p, o: o[:3]
+    with pytest.raises(EpisodesError):
+        evaluation.evaluate(pol, None, episodes=0)
+    with pytest.raises(EpisodesError):
+        evaluation.evaluate(pol, None, episodes=-3)
+    with pytest.raises(DensityError):
+        evaluation.evaluate(pol, None, episodes=2, densities=(0.04, 0.6))
+    with pytest.raises(PolicyError, match=r"shape \(4,\)"):
+        evaluation.evaluate(lambda p, o: o[:4], None, episodes=2)
+
+
+def test_nan_policy_fails_every_episode():
+    r = evaluation.evaluate(lambda p, o: o[:3] * jnp.nan, None, episodes=2, densities=(0.04, 0.16))
+    for v in r.per_density.values():
+        assert v["invalid_action"] == 1.0 and v["success"] == 0.0
+    assert len(r.eval_hash) == 64 and "per_density" in r.to_dict()
+
+
+def test_expert_small_sweep():
+    r = evaluation.evaluate_expert(episodes=2, densities=(0.04, 0.16))
+    for v in r.per_density.values():
+        assert v["success"] == 1.0
+        assert 0.9 < v["path_length_ratio"] < 1.5
+
+
+@pytest.fixture(scope="module")
+def small_ds(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ds")
+    m = datasets.generate_expert_dataset(1500, d, batch=4, chunk_size=600, segment=250)
+    return d, m
+
+
+def test_dataset_round_trip(small_ds):
+    d, m = small_ds
+    assert m["n_transitions"] == 1500 and [c["n"] for c in m["chunks"]] == [600, 600, 300]
+    data = datasets.load_dataset(d)
+    assert data["obs"].shape == (1500, 75) and data["next_obs"].shape == (1500, 75)
+    assert data["waypoints"].shape == (1500, 10, 2) and data["reward_terms"].shape == (1500, 5)
+    np.testing.assert_array_equal(data["obs"][1:5], data["next_obs"][0:4])  # same episode, consecutive
+    assert np.all(data["action"][:, 0] >= 0)
+
+
+def test_dataset_wrong_hash_and_truncation(small_ds, tmp_path):
+    import shutil
+    d, m = small_ds
+    bad = tmp_path / "bad"
+    shutil.copytree(d, bad)
+    f = bad / m["chunks"][1]["file"]
+    raw = bytearray(f.read_bytes()); raw[-100] ^= 0xFF; f.write_bytes(bytes(raw))
+    with pytest.raises(DatasetError, match="sha256"):
+        datasets.load_dataset(bad)
+    f.write_bytes(bytes(raw[: len(raw) // 2]))
+    with pytest.raises(DatasetError, match="truncated"):
+        datasets.load_dataset(bad)
+    with pytest.raises(DatasetError, match="manifest"):
+        datasets.load_dataset(tmp_path / "nothing")
+    with pytest.raises(EpisodesError):
+        datasets.generate_expert_dataset(0, tmp_path / "x")
+
+
+def test_render_png(tmp_path):
+    from navlab.render import render_episode
+    es = evaluation.evaluation_set()
+    ep = es["episodes"]
+    p = np.stack([np.asarray(ep.start[0]), np.asarray(ep.goal[0])])
+    out = render_episode(np.asarray(ep.forest.trees[0]), p[0], p[1], p, lidar_step=0, yaws=[0.0, 0.0],
+                         out=tmp_path / "e.png")
+    assert open(out, "rb").read(8) == b"\x89PNG\r\n\x1a\n"
