@@ -5,6 +5,8 @@ or `stream:<name>`). `hash = sha256(prev_hash_hex || canonical_json(body))` with
 `body = {subject, n, kind, at, payload}` and `prev_hash` of the first event = 64 zeros. Triggers
 refuse UPDATE and DELETE on `events`. The `cards` and `streams` tables are caches of the
 projection, rewritten in the same transaction as each event; `verify` rebuilds and compares them.
+The `cards` cache keeps the summary state as JSON plus dedicated columns (0004) that progression
+and list read without decoding it.
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from __future__ import annotations
 import hashlib
 import json
 import sqlite3
-from collections.abc import Iterator
+from collections.abc import Callable, Iterator
 from contextlib import contextmanager
 from pathlib import Path
 from typing import Any
@@ -25,7 +27,19 @@ from cards.validate import MAX_EVENT_BYTES
 GENESIS = "0" * 64
 TRIGGERS = ("events_no_update", "events_no_delete")
 
-MIGRATIONS: list[tuple[str, list[str]]] = [
+
+def _backfill_card_columns(conn: sqlite3.Connection) -> None:
+    """Fill the 0004 columns of cards cached before them, from their cached state (verdicts are left
+    uncached: reads compute them until the card's next event)."""
+    from cards.projection import CARD_COLUMNS, cache_columns
+
+    sets = ", ".join(f"{c} = ?" for c in CARD_COLUMNS)
+    for card_id, state in conn.execute("SELECT card_id, state FROM cards").fetchall():
+        cols = cache_columns(json.loads(state))
+        conn.execute(f"UPDATE cards SET {sets} WHERE card_id = ?", (*(cols[c] for c in CARD_COLUMNS), card_id))
+
+
+MIGRATIONS: list[tuple[str, list[str | Callable[[sqlite3.Connection], None]]]] = [
     (
         "0001_events",
         [
@@ -68,7 +82,24 @@ MIGRATIONS: list[tuple[str, list[str]]] = [
         "0003_search",
         ["CREATE VIRTUAL TABLE search USING fts5(subject UNINDEXED, kind UNINDEXED, n UNINDEXED, body)"],
     ),
+    (
+        "0004_card_columns",
+        [
+            "ALTER TABLE cards ADD COLUMN axis TEXT",
+            "ALTER TABLE cards ADD COLUMN clause TEXT",
+            "ALTER TABLE cards ADD COLUMN n_seeds INTEGER NOT NULL DEFAULT 0",
+            "ALTER TABLE cards ADD COLUMN composite_mean REAL",
+            "ALTER TABLE cards ADD COLUMN composite_std REAL",
+            "ALTER TABLE cards ADD COLUMN ci_low REAL",
+            "ALTER TABLE cards ADD COLUMN ci_high REAL",
+            "ALTER TABLE cards ADD COLUMN verdict_inputs TEXT NOT NULL DEFAULT '{}'",
+            "ALTER TABLE cards ADD COLUMN verdict TEXT",
+            "ALTER TABLE cards ADD COLUMN verdict_reference REAL",
+            _backfill_card_columns,
+        ],
+    ),
 ]
+"""Named migrations in order; a step is SQL text or a function of the connection (run in the same transaction)."""
 
 
 def canonical_json(value: Any) -> str:
@@ -126,8 +157,8 @@ def migrate(db: sqlite_utils.Database) -> list[str]:
         for name, statements in MIGRATIONS:
             if name in done:
                 continue
-            for sql in statements:
-                conn.execute(sql)
+            for step in statements:
+                step(conn) if callable(step) else conn.execute(step)
             conn.execute("INSERT INTO migrations (name, applied_at) VALUES (?, datetime('now'))", (name,))
             applied_now.append(name)
     return applied_now

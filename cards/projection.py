@@ -139,6 +139,44 @@ def finalize(state: dict, resamples: int = DEFAULT_RESAMPLES, seed: int = DEFAUL
     return state
 
 
+CARD_COLUMNS = ("axis", "clause", "n_seeds", "composite_mean", "composite_std", "ci_low", "ci_high", "verdict_inputs")
+"""Columns of the `cards` cache that progression and list read instead of decoding `state` (migration 0004)."""
+
+
+def verdict_inputs(state: dict) -> dict:
+    """What the verdict needs of the card itself: planned seeds, the clause metric per seed, its interval."""
+    st = state["stats"]
+    cm = st["clause_metric"] if st else None
+    ci = clause_interval(st)
+    return {
+        "planned": list(state["planned_seeds"]),
+        "seeds": st["seeds"] if cm else [],
+        "per_seed": cm["per_seed"] if cm else [],
+        "interval": [ci.low, ci.high] if ci else None,
+    }
+
+
+def cache_columns(state: dict) -> dict:
+    """The dedicated cache columns of a (finalized) state, keyed by CARD_COLUMNS; `verify` recomputes them."""
+    st, ax = state["stats"], state["axis"]
+    ci = st["composite"]["bootstrap_ci"] if st else None
+    return {
+        "axis": f"{ax['name']}: {ax['from']} → {ax['to']}" if ax else None,
+        "clause": canonical_json(state["clause"]) if state["clause"] else None,
+        "n_seeds": len(st["seeds"]) if st else 0,
+        "composite_mean": st["composite"]["mean"] if st else None,
+        "composite_std": st["composite_std"] if st else None,
+        "ci_low": ci[0] if ci else None,
+        "ci_high": ci[1] if ci else None,
+        "verdict_inputs": canonical_json(verdict_inputs(state)),
+    }
+
+
+def clause_from_text(text: str | None) -> FalsificationClause | None:
+    """The clause of a `clause` cache column (each distinct clause is parsed once)."""
+    return _clause(text) if text else None
+
+
 def _clean(value):
     """NaN → None and tuples → lists, so the state is canonical JSON."""
     if isinstance(value, float):

@@ -24,19 +24,21 @@ from cards.errors import (
     UnknownCard, UnknownRecord, UnknownStream,
 )
 from cards.models import (
-    AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, CardSummary, Design, Event, Expectation, Export,
+    AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, CardSummary, Design, Event, Expectation, Export, Interval,
     Lineage, LineageStep, Motivation, Note, NoteSpec, Progression, ProgressionRow, Proposal, ProposalSpec,
     Provenance, Register, SearchHit, SeedResult, Stream, StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec,
     VerdictReport, VerifyProblem, VerifyReport,
 )
 from cards.projection import (
-    PLANNING_PARTS, amendable_parts, clause_interval, clause_of, field_value, finalize, fold, new_state,
-    planned_seeds, planning_hash, planning_parts, seed_custom, seed_success, to_card,
+    CARD_COLUMNS, PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize,
+    fold, new_state, planned_seeds, planning_hash, planning_parts, seed_custom, seed_success, to_card, verdict_inputs,
 )
 from cards.validate import check_text, coerce, require_id
 from cards.verdict import anchor_metric, card_metric_mean, compute_verdict, seed_metric_values
 
 AFTER_FREEZE = ("frozen", "running", "evaluated", "analysed", "registered")
+COLUMNS = (*CARD_COLUMNS, "verdict", "verdict_reference")
+"""The `cards` cache columns written with each event: the state's own (CARD_COLUMNS) and the cached verdict."""
 
 
 @dataclass(frozen=True)
@@ -135,15 +137,16 @@ class CardStore:
     def _append_card(self, card_id: str, state: dict, kind: str, payload: dict, anchor_kind: str | None = None) -> dict:
         event = dbm.append_event(self.conn, card_id, kind, self.clock(), payload, _search_text(payload))
         new = finalize(fold(state, event), self.config.bootstrap_resamples, self.config.bootstrap_seed)
-        h = new["header"]
+        h, cols = new["header"], cache_columns(new) | self._verdict_columns(new)
         self.conn.execute(
-            """INSERT INTO cards (card_id, stream, batch, arm, title, parent, stage, head_n, head_hash,
-                                  created_at, updated_at, state)
-               VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?)
-               ON CONFLICT (card_id) DO UPDATE SET stage = excluded.stage, head_n = excluded.head_n,
-                   head_hash = excluded.head_hash, updated_at = excluded.updated_at, state = excluded.state""",
+            f"""INSERT INTO cards (card_id, stream, batch, arm, title, parent, stage, head_n, head_hash,
+                                   created_at, updated_at, state, {", ".join(COLUMNS)})
+                VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, {", ".join("?" for _ in COLUMNS)})
+                ON CONFLICT (card_id) DO UPDATE SET stage = excluded.stage, head_n = excluded.head_n,
+                    head_hash = excluded.head_hash, updated_at = excluded.updated_at, state = excluded.state,
+                    {", ".join(f"{c} = excluded.{c}" for c in COLUMNS)}""",
             (card_id, h["stream"], h["batch"], h["arm"], h["title"], h["parent"], new["stage"], event["n"],
-             event["hash"], event["at"], event["at"], dbm.canonical_json(new)),
+             event["hash"], event["at"], event["at"], dbm.canonical_json(new), *(cols[c] for c in COLUMNS)),
         )
         if anchor_kind:
             self._anchor(card_id, event, anchor_kind, new["planning_hash"] if anchor_kind == "freeze" else None)
@@ -490,39 +493,61 @@ class CardStore:
             memo[stream] = anchor
         return anchor
 
-    def _reference(self, clause, state: dict, states: dict | None, memo: dict | None = None) -> tuple[float | None, str | None]:
+    def _reference(self, clause, stream: str, parent: str, states: dict | None,
+                   memo: dict | None = None) -> tuple[float | None, str | None]:
         ref = clause.reference
         if ref == "none":
             return None, None
-        target = clause.control_card if ref == "matched_control" else state["header"]["parent"]
+        target = clause.control_card if ref == "matched_control" else parent
         if ref == "anchor" or target == "anchor":
-            return anchor_metric(clause, self._stream_anchor(state["header"]["stream"], memo))
+            if memo is None:
+                return anchor_metric(clause, self._stream_anchor(stream, None))
+            key = ("anchor_metric", stream, clause.metric, clause.density, clause.custom_name)
+            if key not in memo:
+                memo[key] = anchor_metric(clause, self._stream_anchor(stream, memo))
+            return memo[key]
         try:
             other = states[target] if states is not None and target in states else self._state(target)
         except UnknownCard:
             return None, f"reference card {target!r} does not exist"
+        if states is not None:
+            states[target] = other
         return card_metric_mean(clause, seed_metric_values(clause, seed_success(other), seed_custom(other)), target)
 
-    def _verdict(self, state: dict, states: dict | None = None, memo: dict | None = None, clause=None) -> VerdictReport | None:
-        clause = clause or clause_of(state)
-        if clause is None or state["stage"] == "planning":
+    def _verdict_of(self, clause, stage: str, stream: str, parent: str, inputs: dict,
+                    reference: tuple[float | None, str | None] | None = None) -> VerdictReport | None:
+        """The verdict from the clause, `verdict_inputs` (planned seeds, clause metric per seed, interval) and
+        the reference's (value, problem), looked up unless given."""
+        if clause is None or stage == "planning":
             return None
-        per_seed = {}
-        if state["stats"]:
-            per_seed = dict(zip(state["stats"]["seeds"], state["stats"]["clause_metric"]["per_seed"]))
-            per_seed = {int(k): (math.nan if v is None else v) for k, v in per_seed.items()}
-        value, problem = self._reference(clause, state, states, memo)
-        return compute_verdict(clause, planned_seeds(state), per_seed, clause_interval(state["stats"]), value, problem)
+        per_seed = {int(k): (math.nan if v is None else v) for k, v in zip(inputs["seeds"], inputs["per_seed"])}
+        iv = inputs["interval"]
+        value, problem = reference or self._reference(clause, stream, parent, None)
+        return compute_verdict(clause, inputs["planned"], per_seed, Interval(low=iv[0], high=iv[1]) if iv else None,
+                               value, problem)
 
-    def _summary(self, state: dict, updated_at: str, states: dict | None = None, memo: dict | None = None) -> CardSummary:
-        h, st = state["header"], state["stats"]
-        v = self._verdict(state, states, memo)
-        return CardSummary(
-            card_id=h["card_id"], stream=h["stream"], batch=h["batch"], arm=h["arm"], title=h["title"],
-            stage=state["stage"], verdict=v.verdict if v else None,
-            composite_mean=st["composite"]["mean"] if st else None, n_seeds=len(st["seeds"]) if st else 0,
-            updated_at=updated_at,
-        )
+    def _verdict(self, state: dict) -> VerdictReport | None:
+        h = state["header"]
+        return self._verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state))
+
+    def _verdict_columns(self, state: dict) -> dict:
+        """The verdict to cache with the card and the reference value it was computed against."""
+        clause, h = clause_of(state), state["header"]
+        if clause is None or state["stage"] == "planning":
+            return {"verdict": None, "verdict_reference": None}
+        ref = self._reference(clause, h["stream"], h["parent"], None)
+        v = self._verdict_of(clause, state["stage"], h["stream"], h["parent"], verdict_inputs(state), ref)
+        return {"verdict": v.verdict, "verdict_reference": ref[0]}
+
+    def _cached_verdict(self, clause, stage: str, stream: str, parent: str, inputs: str, cached: str | None,
+                        cached_ref: float | None, states: dict, memo: dict) -> str | None:
+        """The verdict of a cache row: the cached one while its reference value still holds, else recomputed."""
+        if clause is None or stage == "planning":
+            return None
+        ref = self._reference(clause, stream, parent, states, memo)
+        if cached is not None and ref[0] == cached_ref:
+            return cached
+        return self._verdict_of(clause, stage, stream, parent, json.loads(inputs), ref).verdict
 
     def list_cards(
         self, *, stream: str | None = None, stage: str | None = None, verdict: str | None = None,
@@ -544,16 +569,24 @@ class CardStore:
             offset = int(cursor) if cursor else 0
         except ValueError:
             raise InvalidInput(f"cursor {cursor!r} is not one this store returned; omit it to start at the beginning") from None
-        sql, args = "SELECT state, updated_at FROM cards WHERE 1=1", []
+        sql = ("SELECT card_id, stream, batch, arm, title, parent, stage, updated_at, clause, n_seeds, composite_mean, "
+               "verdict_inputs, verdict, verdict_reference FROM cards WHERE 1=1")
+        args: list = []
         if stream is not None:
             sql, args = sql + " AND stream = ?", [*args, stream]
         if stage is not None:
             sql, args = sql + " AND stage = ?", [*args, stage]
-        rows = self.conn.execute(sql + " ORDER BY stream, batch, card_id", args).fetchall()
-        states = {json.loads(r[0])["header"]["card_id"]: (json.loads(r[0]), r[1]) for r in rows}
-        plain = {k: v[0] for k, v in states.items()}
+        states: dict = {}
         memo: dict = {}
-        items = [self._summary(s, at, plain, memo) for s, at in states.values()]
+        items = []
+        for cid, strm, batch, arm, title, parent, stg, at, clause, n_seeds, mean, inputs, cached, cached_ref in (
+            self.conn.execute(sql + " ORDER BY stream, batch, card_id", args).fetchall()
+        ):
+            v = self._cached_verdict(clause_from_text(clause), stg, strm, parent, inputs, cached, cached_ref, states, memo)
+            items.append(CardSummary(
+                card_id=cid, stream=strm, batch=batch, arm=arm, title=title, stage=stg,
+                verdict=v, composite_mean=mean, n_seeds=n_seeds, updated_at=at,
+            ))
         if verdict is not None:
             items = [i for i in items if i.verdict == verdict]
         page = items[offset: offset + limit]
@@ -604,39 +637,39 @@ class CardStore:
         return Lineage(card_id=card_id, steps=steps)
 
     def progression(self, stream: str) -> Progression:
-        """The stream's progression table: batch, axis, composite, Δ vs reference, verdict (paper appendix E)."""
+        """The stream's progression table: batch, axis, composite, Δ vs reference, verdict (paper appendix E).
+
+        Reads the dedicated cache columns: no card's JSON state is decoded unless a clause refers to another
+        card, and a cached verdict is recomputed only when its reference value has moved since it was cached.
+        """
         require_id(stream, "stream")
-        row = self._stream_row(stream)
-        anchor = StreamAnchor.model_validate(json.loads(row["anchor"])) if row["anchor"] else None
+        anchor = self._stream_anchor(stream, None)
         anchor_comp = anchor.composite if anchor else None
         rows = self.conn.execute(
-            "SELECT card_id, state FROM cards WHERE stream = ? ORDER BY batch, card_id", (stream,)
+            "SELECT card_id, batch, arm, title, parent, stage, axis, clause, n_seeds, composite_mean, composite_std, "
+            "ci_low, ci_high, verdict_inputs, verdict, verdict_reference FROM cards WHERE stream = ? "
+            "ORDER BY batch, card_id", (stream,)
         ).fetchall()
-        states = {cid: json.loads(s) for cid, s in rows}
-        out, memo = [], {stream: anchor}
-        for cid, state in states.items():
-            clause, st, h = clause_of(state), state["stats"], state["header"]
+        means = {r[0]: r[9] for r in rows}
+        out, states, memo = [], {}, {stream: anchor}
+        for cid, batch, arm, title, parent, stage, axis, clause_text, n_seeds, mean, std, lo, hi, inputs, cached, cached_ref in rows:
+            clause = clause_from_text(clause_text)
             ref = clause.reference if clause else "anchor"
-            target = clause.control_card if ref == "matched_control" else h["parent"]
+            target = clause.control_card if ref == "matched_control" else parent
             if ref in ("anchor", "none") or target == "anchor":
                 ref_label, ref_comp = "anchor", anchor_comp
             else:
-                other = states.get(target) or self._state(target)
-                ref_label = target
-                ref_comp = other["stats"]["composite"]["mean"] if other["stats"] else None
-            ax = state["axis"]
-            axis = f"{ax['name']}: {ax['from']} → {ax['to']}" if ax else h["title"]
-            mean = st["composite"]["mean"] if st else None
-            ci = st["composite"]["bootstrap_ci"] if st else None
-            v = self._verdict(state, states, memo, clause)
+                if target not in means:
+                    found = self.conn.execute("SELECT composite_mean FROM cards WHERE card_id = ?", (target,)).fetchone()
+                    means[target] = found[0] if found else None
+                ref_label, ref_comp = target, means[target]
+            v = self._cached_verdict(clause, stage, stream, parent, inputs, cached, cached_ref, states, memo)
             out.append(ProgressionRow(
-                batch=h["batch"], card_id=cid, arm=h["arm"], axis=axis, stage=state["stage"],
-                n_seeds=len(st["seeds"]) if st else 0, composite_mean=mean,
-                composite_std=st["composite_std"] if st else None,
-                ci_low=ci[0] if ci else None, ci_high=ci[1] if ci else None,
+                batch=batch, card_id=cid, arm=arm, axis=axis or title, stage=stage, n_seeds=n_seeds,
+                composite_mean=mean, composite_std=std, ci_low=lo, ci_high=hi,
                 reference=ref_label, reference_composite=ref_comp,
                 delta=mean - ref_comp if mean is not None and ref_comp is not None else None,
-                verdict=v.verdict if v else None,
+                verdict=v,
             ))
         return Progression(stream=stream, anchor_composite=anchor_comp, rows=out)
 

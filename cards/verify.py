@@ -5,7 +5,8 @@ What each check catches:
   the chain (e.g. the sqlite3 shell after dropping the triggers).
 - missing_trigger: the immutability triggers were dropped.
 - planning_hash_mismatch: planning parts edited (chain recomputed) but the freeze hash left alone.
-- cache_mismatch: the `cards` cache differs from a fresh replay of the events.
+- cache_mismatch: the `cards` cache (its state JSON, its dedicated columns, its cached verdict) differs
+  from a fresh replay of the events.
 - anchor_mismatch / anchor_missing: a forger rewrote rows and recomputed every hash; the copies of
   the chain heads held outside cards.db (anchor file, audit log) no longer match, or are absent.
 """
@@ -18,7 +19,9 @@ from collections import defaultdict
 from cards import db as dbm
 from cards.anchors import records_of
 from cards.models import VerifyProblem, VerifyReport
-from cards.projection import finalize, fold, new_state, planning_hash, planning_parts
+from cards.projection import (
+    CARD_COLUMNS, cache_columns, clause_of, finalize, fold, new_state, planning_hash, planning_parts, verdict_inputs,
+)
 
 ANCHORED = {"stream_anchor_set": "stream_anchor", "frozen": "freeze", "results_recorded": "results", "registered": "register"}
 
@@ -113,15 +116,30 @@ def _check_card(store, card_id: str, events: list[dict], problem) -> None:
     except (KeyError, TypeError, ValueError) as exc:
         problem(card_id, None, "bad_payload", f"events do not replay ({type(exc).__name__}: {exc})")
         return
-    row = store.conn.execute("SELECT state, head_n, head_hash, stage FROM cards WHERE card_id = ?", (card_id,)).fetchone()
+    row = store.conn.execute(
+        f"SELECT state, head_n, head_hash, stage, verdict, verdict_reference, {', '.join(CARD_COLUMNS)} FROM cards "
+        "WHERE card_id = ?", (card_id,)
+    ).fetchone()
     if row is None:
         problem(card_id, None, "cache_mismatch", "card has events but no cached row")
         return
-    cached, head_n, head_hash, stage = row
+    cached, head_n, head_hash, stage, verdict, verdict_ref = row[:6]
     if not events:
         problem(card_id, None, "cache_mismatch", "card is cached but has no events")
         return
     if dbm.canonical_json(state) != dbm.canonical_json(json.loads(cached)) or stage != state["stage"]:
         problem(card_id, None, "cache_mismatch", "cached card state differs from a replay of its events")
+    want = cache_columns(state)
+    for name, value in zip(CARD_COLUMNS, row[6:]):
+        if value != want[name]:
+            problem(card_id, None, "cache_mismatch", f"cached column {name} = {value!r} differs from the replay's {want[name]!r}")
+    if verdict is not None:
+        h = state["header"]
+        v = store._verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state),
+                              (verdict_ref, "the cached reference value"))
+        if v is None or v.verdict != verdict:
+            problem(card_id, None, "cache_mismatch",
+                    f"cached verdict {verdict!r} is not what the events give against reference {verdict_ref!r} "
+                    f"({v.verdict if v else None!r})")
     if head_n != events[-1]["n"] or head_hash != events[-1]["hash"]:
         problem(card_id, None, "cache_mismatch", f"cached head n={head_n} differs from the last event n={events[-1]['n']}")

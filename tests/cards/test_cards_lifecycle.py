@@ -142,5 +142,50 @@ def test_file_store_reopens_with_wal(tmp_path):
     with CardStore(path) as s:
         assert s.get("iql-b1").stage == "planning"
         assert s.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert [r[0] for r in s.conn.execute("SELECT name FROM migrations ORDER BY name")] == ["0001_events", "0002_caches", "0003_search"]
+        assert [r[0] for r in s.conn.execute("SELECT name FROM migrations ORDER BY name")] == ["0001_events", "0002_caches", "0003_search", "0004_card_columns"]
+        assert s.verify().ok
+
+
+def test_cached_verdict_follows_a_moved_reference(store, frozen):
+    for seed in (0, 1, 2):
+        store.record_results(frozen, seed_result(seed, [91, 82, 71, 62, 52, 42]), provenance=PROV)
+    child = store.create_card({"stream": "ppo", "batch": 2, "title": "child", "parent": frozen})
+    clause = {"prose": "beats parent", "metric": "composite", "comparator": ">=", "threshold": 0.0,
+              "reference": "parent", "aggregation": "mean"}
+    store.write_planning(child.card_id, **planning(clause, seeds=[0]))
+    store.freeze(child.card_id)
+    store.record_results(child.card_id, seed_result(0, [91, 82, 71, 62, 52, 42]), provenance=PROV)
+    verdicts = lambda: [(r.card_id, r.verdict) for r in store.progression("ppo").rows]  # noqa: E731
+    # ppo-b1: 546/9 − 530/9 = 1.78 ≥ 1; ppo-b2: Δ vs parent = 0 ≥ 0
+    assert verdicts() == [("ppo-b1", "not_falsified"), ("ppo-b2", "not_falsified")]
+    # The anchor rises to 100 at 0.01 (+10/9 = 1.11 on the composite): ppo-b1's Δ is now 0.67 < 1. No event
+    # of ppo-b1 was written, so its cached verdict is stale; progression and list recompute it.
+    store.set_stream_anchor("ppo", {"profile": ANCHOR | {0.01: 100}})
+    assert verdicts() == [("ppo-b1", "falsified"), ("ppo-b2", "not_falsified")]
+    assert [c.card_id for c in store.list_cards(verdict="falsified").items] == ["ppo-b1"]
+    assert store.get("ppo-b1").results.verdict.verdict == "falsified"
+    assert store.verify().ok
+
+
+def test_file_from_before_the_card_columns_upgrades(tmp_path):
+    path = tmp_path / "cards.db"
+    with CardStore(path, clock=Clock()) as s:
+        s.create_stream({"name": "ppo", "paradigm": "PPO", "anchor": {"profile": ANCHOR}})
+        cid = s.create_card({"stream": "ppo", "batch": 1, "title": "t"}).card_id
+        s.write_planning(cid, **planning())
+        s.freeze(cid)
+        for seed in (0, 1, 2):
+            s.record_results(cid, seed_result(seed, [91, 82, 71, 62, 52, 42]), provenance=PROV)
+        s.create_card({"stream": "ppo", "batch": 2, "title": "still planning"})
+        before = s.progression("ppo")
+        # Make the file what migrations 0001-0003 left: no 0004 columns, no record of 0004.
+        for col in ("axis", "clause", "n_seeds", "composite_mean", "composite_std", "ci_low", "ci_high",
+                    "verdict_inputs", "verdict", "verdict_reference"):
+            s.conn.execute(f"ALTER TABLE cards DROP COLUMN {col}")
+        s.conn.execute("DELETE FROM migrations WHERE name = '0004_card_columns'")
+    with CardStore(path) as s:
+        assert s.conn.execute("SELECT name FROM migrations WHERE name = '0004_card_columns'").fetchone()
+        assert s.conn.execute("SELECT axis, n_seeds, verdict FROM cards WHERE card_id = ?", (cid,)).fetchone() == (
+            "entropy_cost: 0.01 → 0.03", 3, None)  # verdicts stay uncached until the card's next event
+        assert s.progression("ppo") == before
         assert s.verify().ok

@@ -138,3 +138,26 @@ def test_failing_anchor_sink_rolls_the_event_back(tmp_path):
             s.create_stream({"name": "ppo", "paradigm": "PPO", "anchor": {"profile": ANCHOR}})
         assert s.list_streams() == []
         assert s.conn.execute("SELECT COUNT(*) FROM events").fetchone()[0] == 0
+
+
+@pytest.mark.parametrize("sql, column", [
+    ("UPDATE cards SET composite_mean = 99.0 WHERE card_id = 'ppo-b1';", "composite_mean"),
+    ("UPDATE cards SET axis = 'entropy_cost: 0.01 → 0.05' WHERE card_id = 'ppo-b1';", "axis"),
+    ("UPDATE cards SET n_seeds = 3 WHERE card_id = 'ppo-b1';", "n_seeds"),
+])
+def test_cache_column_edit_is_detected(lab, sql, column):
+    db, log = lab
+    assert shell(db, sql).returncode == 0
+    with CardStore(db) as s:
+        problems = s.verify().problems
+        assert [(p.problem, p.detail.split(" = ")[0]) for p in problems] == [("cache_mismatch", f"cached column {column}")]
+
+
+def test_cached_verdict_edit_is_detected(lab):
+    db, log = lab
+    # One seed of three planned: inconclusive. The forged cache claims not_falsified against the same reference.
+    assert shell(db, "UPDATE cards SET verdict = 'not_falsified' WHERE card_id = 'ppo-b1';").returncode == 0
+    with CardStore(db) as s:
+        assert [r.verdict for r in s.progression("ppo").rows] == ["not_falsified"]  # the cache is read ...
+        problems = s.verify().problems  # ... and verify replays it
+        assert [p.problem for p in problems] == ["cache_mismatch"] and "cached verdict 'not_falsified'" in problems[0].detail
