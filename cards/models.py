@@ -494,6 +494,11 @@ class SearchHit(_Out):
     snippet: str
 
 
+class SearchPage(_Out):
+    items: list[SearchHit]
+    next_cursor: str | None = Field(description="pass as cursor= to get the next page; null when done")
+
+
 class LineageStep(_Out):
     card_id: str
     title: str

@@ -26,7 +26,7 @@ from cards.errors import (
 from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, CardSummary, Design, Event, Expectation, Export, Interval,
     Lineage, LineageStep, Motivation, Note, NoteSpec, Progression, ProgressionRow, Proposal, ProposalSpec,
-    Provenance, Register, SearchHit, SeedResult, Stream, StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec,
+    Provenance, Register, SearchHit, SearchPage, SeedResult, Stream, StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec,
     VerdictReport, VerifyProblem, VerifyReport,
 )
 from cards.projection import (
@@ -549,6 +549,15 @@ class CardStore:
             return cached
         return self._verdict_of(clause, stage, stream, parent, json.loads(inputs), ref).verdict
 
+    @staticmethod
+    def _offset(cursor: str | None) -> int:
+        """The position a page cursor stands for (cursors are the decimal offsets this store hands out)."""
+        if not cursor:
+            return 0
+        if not cursor.isdigit() or not cursor.isascii():
+            raise InvalidInput(f"cursor {cursor!r} is not one this store returned; omit it to start at the beginning")
+        return int(cursor)
+
     def list_cards(
         self, *, stream: str | None = None, stage: str | None = None, verdict: str | None = None,
         limit: int = 50, cursor: str | None = None,
@@ -565,10 +574,7 @@ class CardStore:
             raise InvalidInput(f"verdict {verdict!r} is not one of ['not_falsified', 'falsified', 'inconclusive']")
         if not 1 <= limit <= 500:
             raise InvalidInput(f"limit {limit!r} must be between 1 and 500")
-        try:
-            offset = int(cursor) if cursor else 0
-        except ValueError:
-            raise InvalidInput(f"cursor {cursor!r} is not one this store returned; omit it to start at the beginning") from None
+        offset = self._offset(cursor)
         sql = ("SELECT card_id, stream, batch, arm, title, parent, stage, updated_at, clause, n_seeds, composite_mean, "
                "verdict_inputs, verdict, verdict_reference FROM cards WHERE 1=1")
         args: list = []
@@ -593,8 +599,11 @@ class CardStore:
         nxt = str(offset + limit) if offset + limit < len(items) else None
         return CardPage(items=page, next_cursor=nxt)
 
-    def search(self, query: str, *, limit: int = 20) -> list[SearchHit]:
-        """Full-text search (FTS5) over every text of every card, note and proposal; all words must match."""
+    def search(self, query: str, *, limit: int = 20, cursor: str | None = None) -> SearchPage:
+        """Full-text search (FTS5) over every text of every card, note and proposal; all words must match.
+
+        Best matches first (FTS5 rank, then subject and event number); paged by cursor like list_cards.
+        """
         try:
             query = check_text(query)
         except ValueError as exc:
@@ -605,12 +614,14 @@ class CardStore:
             raise InvalidInput(f"search query {query!r} has no words to search for")
         if not 1 <= limit <= 200:
             raise InvalidInput(f"limit {limit!r} must be between 1 and 200")
+        offset = self._offset(cursor)
         match = " ".join(f'"{w}"' for w in words)
         rows = self.conn.execute(
             "SELECT subject, kind, n, snippet(search, 3, '[', ']', '…', 12) FROM search WHERE search MATCH ? "
-            "ORDER BY rank LIMIT ?", (match, limit),
+            "ORDER BY rank, subject, CAST(n AS INTEGER) LIMIT ? OFFSET ?", (match, limit + 1, offset),
         ).fetchall()
-        return [SearchHit(subject=s, kind=k, event_n=int(n), snippet=sn) for s, k, n, sn in rows]
+        hits = [SearchHit(subject=s, kind=k, event_n=int(n), snippet=sn) for s, k, n, sn in rows[:limit]]
+        return SearchPage(items=hits, next_cursor=str(offset + limit) if len(rows) > limit else None)
 
     def lineage(self, card_id: str) -> Lineage:
         """The chain of cards, each answering its predecessor's open question (or built on its parent), oldest first."""

@@ -15,7 +15,7 @@ from cards.anchors import JsonlAnchorLog
 from cards.errors import CardsError
 from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, Design, Event, Expectation, Export, Lineage, Motivation,
-    Note, NoteSpec, Progression, Proposal, ProposalSpec, Provenance, Register, SearchHit, SeedResult, Stream,
+    Note, NoteSpec, Progression, Proposal, ProposalSpec, Provenance, Register, SearchPage, SeedResult, Stream,
     StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec, VerifyReport,
 )
 from cards.store import CardStore
@@ -187,10 +187,14 @@ def build(config: ServerConfig) -> NodriftServer:
         return store.list_cards(stream=stream, stage=stage, verdict=verdict, limit=limit, cursor=cursor)
 
     @server.tool(read_only=True)
-    async def card_search(query: Annotated[str, Field(min_length=1, max_length=500)],
-                          limit: Annotated[int, Field(ge=1, le=200)] = 20) -> list[SearchHit]:
-        """Full-text search over every card, note and proposal (all words must match)."""
-        return store.search(query, limit=limit)
+    async def card_search(
+        query: Annotated[str, Field(description="words that must all occur", min_length=1, max_length=500)],
+        limit: Annotated[int, Field(ge=1, le=200)] = 20,
+        cursor: Annotated[str | None, Field(description="next_cursor of the previous page")] = None,
+    ) -> SearchPage:
+        """Full-text search over every card, note and proposal (all words must match), best first, a page at a
+        time: when next_cursor is not null, call again with cursor=next_cursor for more."""
+        return store.search(query, limit=limit, cursor=cursor)
 
     @server.tool(read_only=True)
     async def card_lineage(card_id: CardId) -> Lineage:

@@ -3,6 +3,7 @@ import json
 import pytest
 
 from cards import CardStore
+from cards.errors import InvalidInput
 from tests.cards.cards_helpers import ANCHOR, PROV, Clock, planning, seed_result
 
 ROUND = {"question": "which density fails?", "probes": ["failure classifier"],
@@ -106,13 +107,32 @@ def test_streams_notes_proposals_and_queries(store, frozen):
     assert s.note_ids == ["ppo-note1"] and s.proposal_ids == ["ppo-p1"] and s.card_count == 1
     linked = store.create_card({"stream": "ppo", "batch": 2, "title": "braking", "proposal_id": "ppo-p1"})
     assert store.get(linked.card_id).header.proposal_id == "ppo-p1"
-    assert [h.subject for h in store.search("cone-gated braking")][:1] == ["stream:ppo"]
-    assert {h.subject for h in store.search("entropy")} == {"ppo-b1"}
+    assert [h.subject for h in store.search("cone-gated braking").items][:1] == ["stream:ppo"]
+    assert {h.subject for h in store.search("entropy").items} == {"ppo-b1"}
     assert [c.card_id for c in store.list_cards(stream="ppo").items] == ["ppo-b1", "ppo-b2"]
     assert [c.card_id for c in store.list_cards(stage="planning").items] == ["ppo-b2"]
     page = store.list_cards(limit=1)
     assert page.next_cursor == "1" and store.list_cards(limit=1, cursor="1").items[0].card_id == "ppo-b2"
     assert [c.card_id for c in store.list_cards(verdict="inconclusive").items] == ["ppo-b1"]
+
+
+def test_search_pages_by_cursor(store, frozen):
+    for i in range(4):
+        store.append_note(frozen, {"kind": "debug", "text": f"entropy collapse, relaunch {i}"})
+    everything = store.search("entropy", limit=200)
+    assert everything.next_cursor is None and len(everything.items) == 7  # header, motivation, design, 4 notes
+    pages, cursor = [], None
+    while True:
+        page = store.search("entropy", limit=3, cursor=cursor)
+        pages.append(len(page.items))
+        cursor = page.next_cursor
+        if cursor is None:
+            break
+    assert pages == [3, 3, 1]
+    walked = [(h.subject, h.event_n) for c in (None, "3", "6") for h in store.search("entropy", limit=3, cursor=c).items]
+    assert walked == [(h.subject, h.event_n) for h in everything.items]
+    with pytest.raises(InvalidInput, match="cursor '-3' is not one this store returned"):
+        store.search("entropy", cursor="-3")
 
 
 def test_progression_and_exports(store, frozen):
@@ -142,7 +162,8 @@ def test_file_store_reopens_with_wal(tmp_path):
     with CardStore(path) as s:
         assert s.get("iql-b1").stage == "planning"
         assert s.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert [r[0] for r in s.conn.execute("SELECT name FROM migrations ORDER BY name")] == ["0001_events", "0002_caches", "0003_search", "0004_card_columns"]
+        assert [r[0] for r in s.conn.execute("SELECT name FROM migrations ORDER BY name")] == [
+            "0001_events", "0002_caches", "0003_search", "0004_card_columns"]
         assert s.verify().ok
 
 
