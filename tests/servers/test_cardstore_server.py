@@ -22,14 +22,18 @@ def seed_result(seed, success):
 
 
 class Lab:
-    """One MCP client per role, all on the same lab."""
+    """One MCP server per role (built on first use), all on the same lab; a fresh client per call."""
 
     def __init__(self, path, era):
-        self.path, self.era = path, era
+        self.path, self.era, self.servers = path, era, {}
+
+    def client(self, role):
+        if role not in self.servers:
+            self.servers[role] = build_server("cardstore", ServerConfig.create(lab=self.path, role=role))
+        return Client(self.servers[role].mcp, mode=self.era)
 
     async def call(self, role, tool, **arguments):
-        server = build_server("cardstore", ServerConfig.create(lab=self.path, role=role))
-        async with Client(server.mcp, mode=self.era) as client:
+        async with self.client(role) as client:
             return await client.call_tool(tool, arguments)
 
     async def ok(self, role, tool, **arguments):
@@ -104,6 +108,99 @@ async def test_roles_cannot_write_outside_their_parts(lab, era):
     for role, tool in refusals:
         result = await L.call(role, tool, card_id="iql-b1")
         assert result.is_error and f"role {role!r}" in result.content[0].text, (role, tool)
+
+
+CLAUSE = {"prose": "falsified unless mean composite exceeds the anchor by 1", "metric": "composite",
+          "comparator": ">=", "threshold": 1.0, "reference": "anchor", "aggregation": "mean"}
+PLAN = {"motivation": {"text": "History may disambiguate LiDAR aliasing."},
+        "design": {"axis": {"name": "history", "from": "3", "to": "5"}, "seed_plan": {"seeds": [0, 1, 2]}},
+        "expectation": {"prediction": "Composite rises by 1 point.", "clause": CLAUSE}}
+MEGABYTE = "x" * (1 << 20)
+
+# (case, role, tool, arguments, words the error must contain); "planning" / "frozen" / "evaluated" stand
+# for the card in that stage.
+BAD_INPUT = [
+    ("planning after freeze", "experiment-starter", "card_write_planning",
+     {"card_id": "frozen", "motivation": {"text": "rewritten"}}, ["immutable after freeze"]),
+    ("results before freeze", "operator", "card_record_results",
+     {"card_id": "planning", "result": seed_result(0, [95] * 6), "provenance": PROV},
+     ["stage 'planning'", "results are recorded only after freeze"]),
+    ("results without full provenance", "operator", "card_record_results",
+     {"card_id": "frozen", "result": seed_result(0, [95] * 6), "provenance": {"job_id": "job-1"}},
+     ["provenance.checkpoint_hash", "provenance.eval_config_hash", "Field required"]),
+    ("analysis round 3 before 1", "mechanism-analyzer", "card_write_analysis",
+     {"card_id": "evaluated", "round": {"round": 3, "question": "q", "probes": ["failure modes"], "findings": [
+         {"statement": "fewer collisions", "evidence": "35% -> 30%"}], "interpretation": "history smooths turning"}},
+     ["analysis round 3", "out of order", "the next is round 1"]),
+    ("unknown card (write)", "experiment-starter", "card_write_planning",
+     {"card_id": "iql-b99", "motivation": {"text": "m"}}, ["no card 'iql-b99'"]),
+    ("unknown card (read)", "websearcher", "card_get", {"card_id": "iql-b99"}, ["no card 'iql-b99'"]),
+    ("unknown stream", "experiment-starter", "card_create", {"spec": {"stream": "nope", "batch": 1, "title": "t"}},
+     ["no stream 'nope'", "known streams: ['iql']"]),
+    ("clause with an unknown metric", "experiment-starter", "card_write_planning",
+     {"card_id": "planning", "expectation": {"prediction": "p", "clause": CLAUSE | {"metric": "sharpe"}}},
+     ["expectation.clause.metric", "'composite', 'success_at_density', 'retention_ratio' or 'custom'", "sharpe"]),
+    ("clause threshold not a number", "experiment-starter", "card_write_planning",
+     {"card_id": "planning", "expectation": {"prediction": "p", "clause": CLAUSE | {"threshold": "high"}}},
+     ["expectation.clause.threshold", "valid number"]),
+    ("1 MB of text in a planning part", "experiment-starter", "card_write_planning",
+     {"card_id": "planning", "motivation": {"text": MEGABYTE}},
+     ["motivation.text", "1048576 bytes", "over the limit of 65536 bytes (64 KiB) per field"]),
+    ("1 MB of text in a note", "experiment-builder", "card_add_build_note", {"card_id": "frozen", "text": MEGABYTE},
+     ["1048576 bytes", "over the limit of 65536 bytes (64 KiB) per field"]),
+    ("control character in a part", "experiment-starter", "card_write_planning",
+     {"card_id": "planning", "motivation": {"text": "bell\x07"}}, ["control character '\\x07' at index 4"]),
+    ("control character in a note", "experiment-builder", "card_add_build_note",
+     {"card_id": "frozen", "text": "nul\x00here"}, ["control character '\\x00' at index 3"]),
+    ("path characters in an id (read)", "websearcher", "card_get", {"card_id": "../x"},
+     ["card_id", "id '../x' is not allowed", "no '/'"]),
+    ("path characters in an id (write)", "experiment-starter", "card_write_planning",
+     {"card_id": "../x", "motivation": {"text": "m"}}, ["id '../x' is not allowed"]),
+    ("path characters in a new card's id", "experiment-starter", "card_create",
+     {"spec": {"stream": "iql", "batch": 9, "title": "t", "card_id": "../x"}}, ["spec.card_id", "id '../x' is not allowed"]),
+]
+
+
+async def three_cards(L):
+    """A stream with one card in each of planning, frozen and evaluated (one seed of three); their ids."""
+    await L.ok("operator", "stream_create", spec={"name": "iql", "paradigm": "IQL", "anchor": {"profile": ANCHOR}})
+    ids = {}
+    for stage, batch in (("planning", 1), ("frozen", 2), ("evaluated", 3)):
+        card = await L.ok("experiment-starter", "card_create", spec={"stream": "iql", "batch": batch, "title": stage})
+        ids[stage] = card["card_id"]
+        await L.ok("experiment-starter", "card_write_planning", card_id=ids[stage], **PLAN)
+        if stage != "planning":
+            await L.ok("operator", "card_freeze", card_id=ids[stage])
+    await L.ok("operator", "card_record_results", card_id=ids["evaluated"],
+               result=seed_result(0, [95, 85, 75, 65, 55, 45]), provenance=PROV)
+    return ids
+
+
+async def snapshot(reader, ids):
+    """card_get and card_events of each card, through one open client."""
+    out = {}
+    for cid in ids.values():
+        out[cid] = [(await reader.call_tool(tool, {"card_id": cid})).structured_content
+                    for tool in ("card_get", "card_events")]
+    return out
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_bad_input_is_refused_naming_the_rule_and_leaves_cards_unchanged(lab, era):
+    L = Lab(lab, era)
+    ids = await three_cards(L)
+    async with L.client("websearcher") as reader:
+        before = await snapshot(reader, ids)
+        assert [len(events["result"]) for _, events in before.values()] == [4, 5, 6]  # created, 3 parts, frozen, a seed
+        for case, role, tool, arguments, needles in BAD_INPUT:
+            if arguments.get("card_id") in ids:
+                arguments = arguments | {"card_id": ids[arguments["card_id"]]}
+            result = await L.call(role, tool, **arguments)
+            text = result.content[0].text
+            assert result.is_error, case
+            for needle in needles:
+                assert needle in text, (case, needle, text[:400])
+            assert await snapshot(reader, ids) == before, case
 
 
 async def test_card_resource_is_markdown(lab):
