@@ -1,8 +1,10 @@
-"""Helpers for the cards tests: a frozen clock, canned planning parts and seed results."""
+"""Helpers for the cards tests: a frozen clock, canned planning parts and seed results, and tamperers
+(the sqlite3 shell; a forger who recomputes every hash of card ppo-b1)."""
 
 from __future__ import annotations
 
 import itertools
+import subprocess
 
 
 DENS = (0.01, 0.02, 0.04, 0.08, 0.12, 0.16)
@@ -44,3 +46,41 @@ def planning(clause: dict | None = None, seeds=(0, 1, 2)) -> dict:
             },
         },
     }
+
+
+PREDICTION_EDIT = (
+    "UPDATE events SET payload = replace(payload, 'at least 1 point', 'at most 1 point') "
+    "WHERE subject = 'ppo-b1' AND kind = 'planning_written' AND payload LIKE '%prediction%';"
+)
+
+
+def shell(db, sql) -> subprocess.CompletedProcess:
+    """Run `sql` with the sqlite3 shell on the file `db`."""
+    return subprocess.run(["sqlite3", str(db), sql], capture_output=True, text=True)
+
+
+# Rewrites the prediction of ppo-b1 (made with `planning()`), recomputes its planning hash, every event hash
+# and the cache, and puts the trigger back: perfect from inside cards.db. Run: python -c FORGER path/to/cards.db
+FORGER = r"""
+import json, sqlite3, sys
+from cards.db import event_hash, canonical_json, GENESIS
+from cards.projection import fold, finalize, new_state, planning_hash
+conn = sqlite3.connect(sys.argv[1], isolation_level=None)
+conn.execute("DROP TRIGGER events_no_update")
+rows = conn.execute("SELECT seq, n, kind, at, payload FROM events WHERE subject='ppo-b1' ORDER BY n").fetchall()
+prev, state, parts = GENESIS, new_state(), {}
+for seq, n, kind, at, payload in rows:
+    p = json.loads(payload)
+    if kind == "planning_written" and p["part"] == "expectation":
+        p["value"]["prediction"] = "Composite changes by at most 1 point."
+    if kind == "planning_written":
+        parts[p["part"]] = p["value"]
+    if kind == "frozen":
+        p["planning_hash"] = planning_hash(parts)
+    h = event_hash(prev, "ppo-b1", n, kind, at, p)
+    conn.execute("UPDATE events SET payload=?, prev_hash=?, hash=? WHERE seq=?", (canonical_json(p), prev, h, seq))
+    state = finalize(fold(state, {"kind": kind, "payload": p, "at": at, "n": n}))
+    prev = h
+conn.execute("UPDATE cards SET state=?, head_hash=? WHERE card_id='ppo-b1'", (canonical_json(state), prev))
+conn.execute("CREATE TRIGGER events_no_update BEFORE UPDATE ON events BEGIN SELECT RAISE(ABORT, 'events are append-only: UPDATE refused'); END")
+"""

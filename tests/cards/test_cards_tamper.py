@@ -2,7 +2,6 @@
 
 import json
 import shutil
-import sqlite3
 import subprocess
 import sys
 
@@ -10,14 +9,9 @@ import pytest
 
 from cards import CardStore, JsonlAnchorLog
 from cards.errors import TamperDetected
-from tests.cards.cards_helpers import ANCHOR, PROV, Clock, planning, seed_result
+from tests.cards.cards_helpers import ANCHOR, FORGER, PREDICTION_EDIT, PROV, Clock, planning, seed_result, shell
 
 pytestmark = pytest.mark.skipif(shutil.which("sqlite3") is None, reason="needs the sqlite3 shell (apt-get install sqlite3)")
-
-PREDICTION_EDIT = (
-    "UPDATE events SET payload = replace(payload, 'at least 1 point', 'at most 1 point') "
-    "WHERE subject = 'ppo-b1' AND kind = 'planning_written' AND payload LIKE '%prediction%';"
-)
 
 
 @pytest.fixture
@@ -31,10 +25,6 @@ def lab(tmp_path):
         s.record_results("ppo-b1", seed_result(0, [91, 82, 71, 62, 52, 42]), provenance=PROV)
         assert s.verify(anchors=log).ok
     return db, log
-
-
-def shell(db, sql):
-    return subprocess.run(["sqlite3", str(db), sql], capture_output=True, text=True)
 
 
 def test_triggers_refuse_update_and_delete_from_the_shell(lab):
@@ -61,31 +51,6 @@ def test_drop_trigger_and_change_prediction_is_detected(lab):
         assert report.first_broken == {"ppo-b1": 4}
         with pytest.raises(TamperDetected, match="hash_mismatch|missing_trigger"):
             s.verify(strict=True)
-
-
-FORGER = r"""
-import json, sqlite3, sys
-from cards.db import event_hash, canonical_json, GENESIS
-from cards.projection import fold, finalize, new_state, planning_hash
-conn = sqlite3.connect(sys.argv[1], isolation_level=None)
-conn.execute("DROP TRIGGER events_no_update")
-rows = conn.execute("SELECT seq, n, kind, at, payload FROM events WHERE subject='ppo-b1' ORDER BY n").fetchall()
-prev, state, parts = GENESIS, new_state(), {}
-for seq, n, kind, at, payload in rows:
-    p = json.loads(payload)
-    if kind == "planning_written" and p["part"] == "expectation":
-        p["value"]["prediction"] = "Composite changes by at most 1 point."
-    if kind == "planning_written":
-        parts[p["part"]] = p["value"]
-    if kind == "frozen":
-        p["planning_hash"] = planning_hash(parts)
-    h = event_hash(prev, "ppo-b1", n, kind, at, p)
-    conn.execute("UPDATE events SET payload=?, prev_hash=?, hash=? WHERE seq=?", (canonical_json(p), prev, h, seq))
-    state = finalize(fold(state, {"kind": kind, "payload": p, "at": at, "n": n}))
-    prev = h
-conn.execute("UPDATE cards SET state=?, head_hash=? WHERE card_id='ppo-b1'", (canonical_json(state), prev))
-conn.execute("CREATE TRIGGER events_no_update BEFORE UPDATE ON events BEGIN SELECT RAISE(ABORT, 'events are append-only: UPDATE refused'); END")
-"""
 
 
 def test_forger_who_recomputes_every_hash_is_caught_by_anchors(lab):

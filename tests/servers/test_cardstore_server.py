@@ -2,11 +2,17 @@
 
 from __future__ import annotations
 
+import shutil
+import subprocess
+import sys
+
 import pytest
 from mcp import Client
 
 from servers.app import ServerConfig
+from servers.cardstore import ANCHORS, DB
 from servers.cli import build_server
+from tests.cards.cards_helpers import FORGER, PREDICTION_EDIT, planning, shell
 from tests.servers.support import ERAS
 
 pytestmark = pytest.mark.anyio
@@ -201,6 +207,57 @@ async def test_bad_input_is_refused_naming_the_rule_and_leaves_cards_unchanged(l
             for needle in needles:
                 assert needle in text, (case, needle, text[:400])
             assert await snapshot(reader, ids) == before, case
+
+
+needs_sqlite3 = pytest.mark.skipif(shutil.which("sqlite3") is None, reason="needs the sqlite3 shell")
+
+
+async def evaluated_card(L):
+    """ppo-b1 over MCP: planned with `planning()`, frozen, three seeds recorded (events 1-8; 5-8 anchored)."""
+    await L.ok("operator", "stream_create", spec={"name": "ppo", "paradigm": "PPO", "anchor": {"profile": ANCHOR}})
+    cid = (await L.ok("experiment-starter", "card_create", spec={"stream": "ppo", "batch": 1, "title": "entropy"}))["card_id"]
+    await L.ok("experiment-starter", "card_write_planning", card_id=cid, **planning())
+    await L.ok("operator", "card_freeze", card_id=cid)
+    for seed in (0, 1, 2):
+        await L.ok("operator", "card_record_results", card_id=cid, result=seed_result(seed, [91, 82, 71, 62, 52, 42]),
+                   provenance=PROV)
+    assert (await L.ok("code-reviewer", "card_verify"))["ok"]
+    return cid
+
+
+@needs_sqlite3
+@pytest.mark.parametrize("era", ERAS)
+async def test_card_verify_reports_a_shell_edit(lab, era):
+    L = Lab(lab, era)
+    cid = await evaluated_card(L)
+    out = shell(lab / DB, "DROP TRIGGER events_no_update; " + PREDICTION_EDIT)
+    assert out.returncode == 0, out.stderr
+    card = await L.ok("websearcher", "card_get", card_id=cid)
+    assert "at most 1 point" in card["expectation"]["prediction"]  # the edit took ...
+    report = await L.ok("code-reviewer", "card_verify")  # ... and verify names it
+    assert not report["ok"]
+    assert report["first_broken"] == {"ppo-b1": 4}  # event 4: the expectation part
+    assert {(p["subject"], p["problem"], p["event_n"]) for p in report["problems"]} == {
+        ("(database)", "missing_trigger", None), ("ppo-b1", "hash_mismatch", 4),
+        ("ppo-b1", "planning_hash_mismatch", 5)}  # the frozen hash no longer fits the edited parts
+    one = await L.ok("code-reviewer", "card_verify", card_id=cid)
+    assert one["first_broken"] == {"ppo-b1": 4}
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_card_verify_catches_a_forger_by_the_anchor_file(lab, era):
+    L = Lab(lab, era)
+    cid = await evaluated_card(L)
+    assert (lab / ANCHORS).exists()
+    subprocess.run([sys.executable, "-c", FORGER, str(lab / DB)], check=True, cwd=".")
+    card = await L.ok("websearcher", "card_get", card_id=cid)
+    assert card["expectation"]["prediction"] == "Composite changes by at most 1 point."
+    report = await L.ok("code-reviewer", "card_verify", card_id=cid)
+    assert not report["ok"] and report["anchors_checked"] == 4
+    # Every hash inside cards.db is consistent; the freeze and the three results no longer match their anchors.
+    assert [(p["problem"], p["event_n"]) for p in report["problems"]] == [
+        ("anchor_mismatch", 5), ("anchor_mismatch", 6), ("anchor_mismatch", 7), ("anchor_mismatch", 8)]
+    assert report["first_broken"] == {"ppo-b1": 5}
 
 
 async def test_card_resource_is_markdown(lab):
