@@ -131,12 +131,15 @@ def bench_progression(tmp: Path, cards: int = 1000, reps: int = 20) -> dict:
 
 
 def main() -> None:
+    load_before = os.getloadavg()[0]
     with tempfile.TemporaryDirectory() as d:
         tmp = Path(d)
         conc, get, prog = bench_concurrent(tmp), bench_get(tmp), bench_progression(tmp)
     result = {
         "machine": {"platform": platform.platform(), "processor": platform.processor() or platform.machine(),
-                    "cpu_count": os.cpu_count(), "python": platform.python_version()},
+                    "cpu_count": os.cpu_count(), "python": platform.python_version(),
+                    # 1-minute load average before and after the run: other work on the machine skews timings
+                    "load_avg_1m": [round(load_before, 2), round(os.getloadavg()[0], 2)]},
         "concurrent_append": conc | {"target_events_per_s": 500},
         "get_200_events": get | {"target_p50_ms": 5},
         "progression_1000_cards": prog | {"target_ms": 50},

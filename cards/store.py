@@ -37,8 +37,9 @@ from cards.validate import check_text, coerce, require_id
 from cards.verdict import anchor_metric, card_metric_mean, compute_verdict, seed_metric_values
 
 AFTER_FREEZE = ("frozen", "running", "evaluated", "analysed", "registered")
-COLUMNS = (*CARD_COLUMNS, "verdict", "verdict_reference")
-"""The `cards` cache columns written with each event: the state's own (CARD_COLUMNS) and the cached verdict."""
+VERDICT_KINDS = ("planning_written", "frozen", "results_recorded")
+"""The card events that change what the verdict is computed from (clause, planned seeds, results, leaving
+'planning'); only these re-cache the `verdict` / `verdict_reference` columns, others keep them as they are."""
 
 
 @dataclass(frozen=True)
@@ -137,16 +138,18 @@ class CardStore:
     def _append_card(self, card_id: str, state: dict, kind: str, payload: dict, anchor_kind: str | None = None) -> dict:
         event = dbm.append_event(self.conn, card_id, kind, self.clock(), payload, _search_text(payload))
         new = finalize(fold(state, event), self.config.bootstrap_resamples, self.config.bootstrap_seed)
-        h, cols = new["header"], cache_columns(new) | self._verdict_columns(new)
+        h, cols = new["header"], cache_columns(new)
+        if kind in VERDICT_KINDS:
+            cols |= self._verdict_columns(new)
         self.conn.execute(
             f"""INSERT INTO cards (card_id, stream, batch, arm, title, parent, stage, head_n, head_hash,
-                                   created_at, updated_at, state, {", ".join(COLUMNS)})
-                VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, {", ".join("?" for _ in COLUMNS)})
+                                   created_at, updated_at, state, {", ".join(cols)})
+                VALUES (?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, ?, {", ".join("?" for _ in cols)})
                 ON CONFLICT (card_id) DO UPDATE SET stage = excluded.stage, head_n = excluded.head_n,
                     head_hash = excluded.head_hash, updated_at = excluded.updated_at, state = excluded.state,
-                    {", ".join(f"{c} = excluded.{c}" for c in COLUMNS)}""",
+                    {", ".join(f"{c} = excluded.{c}" for c in cols)}""",
             (card_id, h["stream"], h["batch"], h["arm"], h["title"], h["parent"], new["stage"], event["n"],
-             event["hash"], event["at"], event["at"], dbm.canonical_json(new), *(cols[c] for c in COLUMNS)),
+             event["hash"], event["at"], event["at"], dbm.canonical_json(new), *cols.values()),
         )
         if anchor_kind:
             self._anchor(card_id, event, anchor_kind, new["planning_hash"] if anchor_kind == "freeze" else None)
