@@ -3,6 +3,7 @@ import json
 import pytest
 
 from cards import CardStore
+from cards.errors import InvalidInput
 from tests.cards.cards_helpers import ANCHOR, PROV, Clock, planning, seed_result
 
 ROUND = {"question": "which density fails?", "probes": ["failure classifier"],
@@ -106,13 +107,32 @@ def test_streams_notes_proposals_and_queries(store, frozen):
     assert s.note_ids == ["ppo-note1"] and s.proposal_ids == ["ppo-p1"] and s.card_count == 1
     linked = store.create_card({"stream": "ppo", "batch": 2, "title": "braking", "proposal_id": "ppo-p1"})
     assert store.get(linked.card_id).header.proposal_id == "ppo-p1"
-    assert [h.subject for h in store.search("cone-gated braking")][:1] == ["stream:ppo"]
-    assert {h.subject for h in store.search("entropy")} == {"ppo-b1"}
+    assert [h.subject for h in store.search("cone-gated braking").items][:1] == ["stream:ppo"]
+    assert {h.subject for h in store.search("entropy").items} == {"ppo-b1"}
     assert [c.card_id for c in store.list_cards(stream="ppo").items] == ["ppo-b1", "ppo-b2"]
     assert [c.card_id for c in store.list_cards(stage="planning").items] == ["ppo-b2"]
     page = store.list_cards(limit=1)
     assert page.next_cursor == "1" and store.list_cards(limit=1, cursor="1").items[0].card_id == "ppo-b2"
     assert [c.card_id for c in store.list_cards(verdict="inconclusive").items] == ["ppo-b1"]
+
+
+def test_search_pages_by_cursor(store, frozen):
+    for i in range(4):
+        store.append_note(frozen, {"kind": "debug", "text": f"entropy collapse, relaunch {i}"})
+    everything = store.search("entropy", limit=200)
+    assert everything.next_cursor is None and len(everything.items) == 7  # header, motivation, design, 4 notes
+    pages, cursor = [], None
+    while True:
+        page = store.search("entropy", limit=3, cursor=cursor)
+        pages.append(len(page.items))
+        cursor = page.next_cursor
+        if cursor is None:
+            break
+    assert pages == [3, 3, 1]
+    walked = [(h.subject, h.event_n) for c in (None, "3", "6") for h in store.search("entropy", limit=3, cursor=c).items]
+    assert walked == [(h.subject, h.event_n) for h in everything.items]
+    with pytest.raises(InvalidInput, match="cursor '-3' is not one this store returned"):
+        store.search("entropy", cursor="-3")
 
 
 def test_progression_and_exports(store, frozen):
@@ -142,5 +162,51 @@ def test_file_store_reopens_with_wal(tmp_path):
     with CardStore(path) as s:
         assert s.get("iql-b1").stage == "planning"
         assert s.conn.execute("PRAGMA journal_mode").fetchone()[0] == "wal"
-        assert [r[0] for r in s.conn.execute("SELECT name FROM migrations ORDER BY name")] == ["0001_events", "0002_caches", "0003_search"]
+        assert [r[0] for r in s.conn.execute("SELECT name FROM migrations ORDER BY name")] == [
+            "0001_events", "0002_caches", "0003_search", "0004_card_columns"]
+        assert s.verify().ok
+
+
+def test_cached_verdict_follows_a_moved_reference(store, frozen):
+    for seed in (0, 1, 2):
+        store.record_results(frozen, seed_result(seed, [91, 82, 71, 62, 52, 42]), provenance=PROV)
+    child = store.create_card({"stream": "ppo", "batch": 2, "title": "child", "parent": frozen})
+    clause = {"prose": "beats parent", "metric": "composite", "comparator": ">=", "threshold": 0.0,
+              "reference": "parent", "aggregation": "mean"}
+    store.write_planning(child.card_id, **planning(clause, seeds=[0]))
+    store.freeze(child.card_id)
+    store.record_results(child.card_id, seed_result(0, [91, 82, 71, 62, 52, 42]), provenance=PROV)
+    verdicts = lambda: [(r.card_id, r.verdict) for r in store.progression("ppo").rows]  # noqa: E731
+    # ppo-b1: 546/9 − 530/9 = 1.78 ≥ 1; ppo-b2: Δ vs parent = 0 ≥ 0
+    assert verdicts() == [("ppo-b1", "not_falsified"), ("ppo-b2", "not_falsified")]
+    # The anchor rises to 100 at 0.01 (+10/9 = 1.11 on the composite): ppo-b1's Δ is now 0.67 < 1. No event
+    # of ppo-b1 was written, so its cached verdict is stale; progression and list recompute it.
+    store.set_stream_anchor("ppo", {"profile": ANCHOR | {0.01: 100}})
+    assert verdicts() == [("ppo-b1", "falsified"), ("ppo-b2", "not_falsified")]
+    assert [c.card_id for c in store.list_cards(verdict="falsified").items] == ["ppo-b1"]
+    assert store.get("ppo-b1").results.verdict.verdict == "falsified"
+    assert store.verify().ok
+
+
+def test_file_from_before_the_card_columns_upgrades(tmp_path):
+    path = tmp_path / "cards.db"
+    with CardStore(path, clock=Clock()) as s:
+        s.create_stream({"name": "ppo", "paradigm": "PPO", "anchor": {"profile": ANCHOR}})
+        cid = s.create_card({"stream": "ppo", "batch": 1, "title": "t"}).card_id
+        s.write_planning(cid, **planning())
+        s.freeze(cid)
+        for seed in (0, 1, 2):
+            s.record_results(cid, seed_result(seed, [91, 82, 71, 62, 52, 42]), provenance=PROV)
+        s.create_card({"stream": "ppo", "batch": 2, "title": "still planning"})
+        before = s.progression("ppo")
+        # Make the file what migrations 0001-0003 left: no 0004 columns, no record of 0004.
+        for col in ("axis", "clause", "n_seeds", "composite_mean", "composite_std", "ci_low", "ci_high",
+                    "verdict_inputs", "verdict", "verdict_reference"):
+            s.conn.execute(f"ALTER TABLE cards DROP COLUMN {col}")
+        s.conn.execute("DELETE FROM migrations WHERE name = '0004_card_columns'")
+    with CardStore(path) as s:
+        assert s.conn.execute("SELECT name FROM migrations WHERE name = '0004_card_columns'").fetchone()
+        assert s.conn.execute("SELECT axis, n_seeds, verdict FROM cards WHERE card_id = ?", (cid,)).fetchone() == (
+            "entropy_cost: 0.01 → 0.03", 3, None)  # verdicts stay uncached until the card's next event
+        assert s.progression("ppo") == before
         assert s.verify().ok
