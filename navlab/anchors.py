@@ -22,11 +22,11 @@ SMALL_TRANSITIONS = 60_000
 # Steps and batch sizes of appendix B (paper) and of a CPU run of minutes (small).
 _TRAINER = {
     ("pil-control", "paper"): {"steps": 600_000, "batch_size": 512},
-    ("pil-control", "small"): {"steps": 3_000, "batch_size": 256},
+    ("pil-control", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 300},
     ("pil-trajectory", "paper"): {"steps": 600_000, "batch_size": 1024},
-    ("pil-trajectory", "small"): {"steps": 3_000, "batch_size": 256},
+    ("pil-trajectory", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 300},
     ("iql", "paper"): {"steps": 600_000, "batch_size": 256},
-    ("iql", "small"): {"steps": 3_000, "batch_size": 256},
+    ("iql", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 100},
     ("ppo", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
     ("ppo", "small"): {"total_steps": 400_000, "num_envs": 64},
     ("ppo-privileged", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
