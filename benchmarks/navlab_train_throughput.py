@@ -116,7 +116,7 @@ def main(argv=None) -> int:
     ap.add_argument("--scale", choices=["cpu", "gpu"], default="cpu")
     ap.add_argument("--rows", type=int, default=None, help="dataset rows (default 20k cpu, 8.65M gpu)")
     ap.add_argument("--seconds", type=float, default=None, help="timed seconds per case")
-    ap.add_argument("--only", default=None, help="substring filter on case names")
+    ap.add_argument("--only", default=None, help="comma-separated substrings; run only cases matching one")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results" / "navlab_train_throughput.json"))
     args = ap.parse_args(argv)
     rows = args.rows or (8_650_000 if args.scale == "gpu" else 20_000)
@@ -132,7 +132,7 @@ def main(argv=None) -> int:
     header = f"{'case':28s} {'batch':>6s} {'K':>5s} {'unroll':>6s} {'updates/s':>10s} {'samples/s':>12s} {'compile s':>9s}"
     print(header, flush=True)
     for name, make, cfg in cases(args.scale):
-        if args.only and args.only not in name:
+        if args.only and not any(part in name for part in args.only.split(",")):
             continue
         try:
             r = measure(name, make, cfg, data, seconds, max_calls=10**6)

@@ -12,6 +12,7 @@ from navlab.nets import CMD_HIGH, CMD_LOW
 from navlab.train.errors import ConfigError
 
 CFG = filters.CollisionConeConfig()
+FILTER = jax.jit(filters.collision_cone_filter, static_argnums=2)
 
 
 def _random_case(seed, n=4096):
@@ -27,7 +28,7 @@ def _random_case(seed, n=4096):
 @pytest.mark.parametrize("seed", range(5))
 def test_never_increases_speed_toward_obstacles_in_cone(seed):
     obs, cmd = _random_case(seed)
-    out = np.asarray(filters.collision_cone_filter(obs, cmd, CFG))
+    out = np.asarray(FILTER(obs, cmd, CFG))
     cmd, obs = np.asarray(cmd), np.asarray(obs)
     angles = np.asarray(filters.beam_angles())
     heading = np.arctan2(cmd[:, 1], cmd[:, 0])
@@ -69,8 +70,7 @@ def test_hand_case_wall_ahead():
 def test_reads_only_lidar_and_command():
     obs, cmd = _random_case(9, n=64)
     changed = obs.at[:, :2].set(0.123).at[:, 66:].set(-7.0)
-    np.testing.assert_array_equal(np.asarray(filters.collision_cone_filter(obs, cmd, CFG)),
-                                  np.asarray(filters.collision_cone_filter(changed, cmd, CFG)))
+    np.testing.assert_array_equal(np.asarray(FILTER(obs, cmd, CFG)), np.asarray(FILTER(changed, cmd, CFG)))
 
 
 def test_wraps_policy_fn_and_registry():
