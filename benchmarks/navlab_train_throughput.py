@@ -149,8 +149,10 @@ def main(argv=None) -> int:
     best = {p: max((r["samples_per_s"] for r in results if r.get("name", "").startswith(p)
                     and "samples_per_s" in r and r["batch"] in (512, 256)), default=0.0) for p in GOALS}
     for p, goal in GOALS.items():
-        print(f"# {p} at paper batch: best {best[p]:.3g} samples/s, goal {goal:.0e} "
-              f"({'met' if best[p] >= goal else 'not met'})")
+        verdict = ("met" if best[p] >= goal else "not met") if info["platform"] == "gpu" else \
+            "the goal is for one H100/H200, not comparable on CPU"
+        print(f"# {p} at paper batch: best {best[p]:.3g} samples/s on {info['device_kind']}, "
+              f"goal {goal:.0e} ({verdict})")
     print(f"# wrote {args.out}")
     return 0
 
