@@ -339,7 +339,7 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
         lp = ck.metrics["loop"]
         chunk0, best_val, best_step, bad, history = (lp["chunk"], lp["best_val"], lp["best_step"],
                                                      lp["bad"], lp["history"])
-        if lp.get("stop_reason") in ("early_stopping", "cancelled", "completed"):
+        if lp.get("stop_reason") in ("early_stopping", "completed"):  # a cancelled run continues
             chunk0 = loop.n_chunks  # nothing left to do
             resumed_reason = lp["stop_reason"]
     t0 = time.perf_counter()
