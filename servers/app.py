@@ -137,6 +137,21 @@ class NodriftServer:
         """Start-up check: every tool the manifest names for this server exists."""
         self.manifest.check_tools({self.name: self.defined_tools})
 
+    def add_role_prompts(self) -> None:
+        """Expose, as MCP prompts, the charter (plus the program description) of every role that has
+        tools on this server, in the server's arm."""
+        program_path = self.manifest.prompt_dir / "program.md"
+        program = program_path.read_text(encoding="utf-8") if program_path.exists() else ""
+        for role_name, role in sorted(self.manifest.roles.items()):
+            if not self.manifest.allowed(role_name, self.fixed_arm, self.name, self._defined):
+                continue
+            text = (self.manifest.prompt_dir / role.prompt).read_text(encoding="utf-8")
+
+            def render(text: str = text) -> str:
+                return f"{text}\n\n---\n\n{program}" if program else text
+
+            self.mcp.prompt(name=role_name, title=role_name, description=role.purpose)(render)
+
     def allowed_tools(self, caller: Caller) -> frozenset[str]:
         return self.manifest.allowed(caller.role, caller.arm, self.name, self._defined)
 

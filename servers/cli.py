@@ -8,6 +8,7 @@ import os
 import sys
 import tempfile
 from collections.abc import Sequence
+from pathlib import Path
 
 from servers import catalog
 from servers.app import NodriftServer, ServerConfig
@@ -24,8 +25,10 @@ USER_ERRORS = (LabError, ManifestError, TokenError, TransportError)
 def _library_errors() -> tuple[type[BaseException], ...]:
     from cards.errors import CardsError
     from kkanbu.errors import KkanbuError
+    from navlab.errors import NavlabError
+    from servers.loop import LoopError
 
-    return (CardsError, KkanbuError)
+    return (CardsError, KkanbuError, NavlabError, LoopError)
 
 
 class CliError(Exception):
@@ -42,6 +45,7 @@ def build_server(name: str, config: ServerConfig) -> NodriftServer:
         raise CliError(f"server {name!r} cannot be loaded: {exc}") from None
     server = build(config)
     server.check_manifest()
+    server.add_role_prompts()
     return server
 
 
@@ -139,6 +143,57 @@ def cmd_kkanbu(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_worker(args: argparse.Namespace) -> int:
+    from navlab.jobs.worker import main as worker_main
+
+    lab = open_lab(args.lab)
+    extra = (["--device", args.device] if args.device else []) + (["--max-jobs", str(args.max_jobs)]
+                                                                  if args.max_jobs else [])
+    return worker_main([str(lab.root), *extra])
+
+
+def cmd_loop(args: argparse.Namespace) -> int:
+    from servers.loop import LoopConfig, freeze_profile, run_loop
+
+    lab = open_lab(args.lab)
+    manifest = load_manifest(args.manifest)
+    arm = manifest.arm(args.arm)
+    snapshot = None if "kkanbu" in manifest.arms[arm].deny_servers else freeze_profile(lab.root, args.kkanbu_profile)
+    record = run_loop(LoopConfig(lab=lab.root, stream=args.stream, batches=args.batches, arm=arm, scale=args.scale,
+                                 replicates=not args.no_replicates, kkanbu_snapshot=snapshot))
+    print(json.dumps({"cards": record.cards, "kkanbu_consults": record.consults,
+                      "refusals_observed": record.refusals}, indent=1))
+    return 0
+
+
+def cmd_demo(args: argparse.Namespace) -> int:
+    from servers.demo import run_demo
+
+    return run_demo(lab=args.lab, arm=args.arm, replicates=args.replicates)
+
+
+def cmd_trace(args: argparse.Namespace) -> int:
+    from servers.trace import trace
+
+    print(trace(open_lab(args.lab).root, args.card))
+    return 0
+
+
+def cmd_export(args: argparse.Namespace) -> int:
+    from servers.export import claude_desktop_snippet, export_claude_code
+
+    manifest = load_manifest(args.manifest)
+    arm = manifest.arm(args.arm)
+    lab = open_lab(args.lab).root
+    if args.client == "claude-desktop":
+        print(claude_desktop_snippet(arm, lab))
+        return 0
+    out = Path(args.out).resolve()
+    for path in export_claude_code(manifest, defined_tools(manifest), arm, lab, out):
+        print(path)
+    return 0
+
+
 def cmd_roles(args: argparse.Namespace) -> int:
     manifest = load_manifest(args.manifest)
     arm = manifest.arm(args.arm)
@@ -215,6 +270,40 @@ def parser() -> argparse.ArgumentParser:
     freeze.add_argument("--name", default="")
     lab_arg(freeze)
     kk.set_defaults(func=cmd_kkanbu)
+
+    worker = sub.add_parser("worker", help="run navlab jobs of a lab until stopped")
+    lab_arg(worker)
+    worker.add_argument("--device", help="the GPU this worker's jobs see")
+    worker.add_argument("--max-jobs", type=int)
+    worker.set_defaults(func=cmd_worker)
+
+    loop = sub.add_parser("loop", help="a scripted headless run of the research loop, every role over MCP")
+    loop.add_argument("--stream", default="pil-control")
+    loop.add_argument("--batches", type=int, default=1)
+    loop.add_argument("--arm")
+    loop.add_argument("--scale", choices=["small", "paper"], default="small")
+    loop.add_argument("--no-replicates", action="store_true", help="stop after seed 1 of each card")
+    loop.add_argument("--kkanbu-profile", help="the profile to freeze and consult (default: the lab's only one)")
+    lab_arg(loop)
+    loop.set_defaults(func=cmd_loop)
+
+    demo = sub.add_parser("demo", help="the main job: one batch of PIL control end to end, on CPU, small scale")
+    demo.add_argument("--lab", default="nodrift-demo-lab", help="lab directory (default: ./nodrift-demo-lab)")
+    demo.add_argument("--arm", default="with-kkanbu", choices=["with-kkanbu", "without-kkanbu"])
+    demo.add_argument("--replicates", action="store_true", help="also run seeds 2 and 3 (several more minutes)")
+    demo.set_defaults(func=cmd_demo)
+
+    tr = sub.add_parser("trace", help="the chain behind a card: consult -> proposal -> card -> jobs -> ...")
+    tr.add_argument("card")
+    lab_arg(tr)
+    tr.set_defaults(func=cmd_trace)
+
+    export = sub.add_parser("export", help="client configuration for Claude Code or Claude Desktop")
+    export.add_argument("client", choices=["claude-code", "claude-desktop"])
+    export.add_argument("--arm")
+    export.add_argument("--out", default=".", help="claude-code: folder for .mcp.json and .claude/")
+    lab_arg(export)
+    export.set_defaults(func=cmd_export)
 
     roles = sub.add_parser("roles", help="print the role x tool table")
     roles.add_argument("--arm")

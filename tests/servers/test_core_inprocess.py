@@ -115,3 +115,12 @@ async def test_long_arguments_are_truncated_but_digested(lab):
     [row] = server.audit.query()
     assert row.args.endswith("…[truncated]") and len(row.args) < 2100
     assert row.args_digest == __import__("servers.audit", fromlist=["digest"]).digest({"text": "y" * 5000})
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_role_prompts_are_served(lab, era):
+    async with Client(serve(lab, "reader").mcp, mode=era) as client:
+        names = sorted(p.name for p in (await client.list_prompts()).prompts)
+        prompt = await client.get_prompt("writer")
+    assert names == ["admin", "reader", "writer"]
+    assert "A prompt for the demo roles." in prompt.messages[0].content.text

@@ -1,0 +1,56 @@
+"""`nodrift demo`: the main job on its embedded defaults.
+
+Creates a lab, loads and freezes the example kkanbu profile, and runs one batch of the PIL-control
+stream end to end on the kinematic body at small scale on the CPU (`servers.loop`), then prints
+the card and where the density-success plot and the audit trail are.
+"""
+
+from __future__ import annotations
+
+import sys
+import time
+from pathlib import Path
+
+from servers.lab import open_lab
+from servers.loop import LoopConfig, freeze_profile, run_loop
+
+
+def say(text: str) -> None:
+    print(text, file=sys.stderr, flush=True)
+
+
+def prepare_kkanbu(lab_root: Path) -> str:
+    """The example profile, loaded once and frozen; returns the snapshot hash the run consults."""
+    from kkanbu.example import load_example
+    from kkanbu.store import KkanbuStore
+
+    store = KkanbuStore(lab_root / "kkanbu.db")
+    if "example" not in store.profile_names():
+        load_example(store)
+    return freeze_profile(lab_root, "example")
+
+
+def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", replicates: bool = False) -> int:
+    started = time.monotonic()
+    root = open_lab(lab).root
+    say(f"nodrift demo: lab {root}, arm {arm}")
+    snapshot = prepare_kkanbu(root)
+    say(f"kkanbu: example profile frozen as snapshot {snapshot[:16]}")
+    record = run_loop(LoopConfig(lab=root, stream="pil-control", batches=1, arm=arm, scale="small",
+                                 replicates=replicates, kkanbu_snapshot=snapshot if arm == "with-kkanbu" else None))
+    card_id = record.cards[-1]
+
+    from cards.lab import open_lab_store
+    from navlab.plots import density_profile_png
+
+    store = open_lab_store(root)
+    card = store.get(card_id)
+    plot = density_profile_png([card], store.get_stream("pil-control").anchor, root / "runs" / "plots")
+    print(store.export_card(card_id, "markdown").content)
+    print(f"\ndensity-success plot: {plot}")
+    print(f"audit trail: nodrift audit --lab {root}   (the servers' databases in {root})")
+    print(f"the chain behind the card: nodrift trace {card_id} --lab {root}")
+    print(f"kkanbu consults: {len(record.consults)}; refusals observed: "
+          + ", ".join(f"{r['role']} -> {r['tool']}" for r in record.refusals))
+    say(f"demo finished in {time.monotonic() - started:.0f} s")
+    return 0

@@ -1,0 +1,371 @@
+"""`nodrift loop`: a scripted headless run of the research loop, every role a real MCP client.
+
+Each role talks to servers started for that role over stdio (`nodrift serve <server> --role R`), so
+the manifest is enforced by the servers exactly as for any other client; every hand-off, refusal
+and record is real. The scripted choices are deliberately simple:
+
+- websearcher: one synthesis note per batch; in the with-kkanbu arm it asks kkanbu for the next
+  search terms and quotes the answer. (No web access here: the note says so.)
+- brainstormer: picks the next single-axis change from the stream's candidate list (`AXES`); in the
+  with-kkanbu arm it asks kkanbu which candidate is worth testing, relays the answer verbatim as the
+  proposal and takes the first candidate the answer names (else the next untried one).
+- experiment-starter: transcribes the proposal; the clause says the mean composite must exceed the
+  reference (the stream anchor for the first card, the parent card after it).
+- experiment-builder: sets the axis with `nav_config_set` (and, once, tries kkanbu: refused).
+- code-reviewer: diff + envelope, then approves (or rejects with the failures).
+- maintainer: launches, walks the queue, launches replicates unless seed 1 cratered.
+- initial analyzer: a narrative of the per-density numbers.
+- mechanism-analyzer: three rounds with built-in diagnostics (failure modes, actions, LiDAR
+  sensitivity; in the with-kkanbu arm the order follows kkanbu's answer), then the register turn.
+- the next batch answers the previous card's open question.
+
+Before the first batch, the operator evaluates the stream's anchor configuration once (one seed)
+and records it as the stream's anchor, so every verdict has a reference.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import json
+import os
+import subprocess
+import sys
+import time
+from collections.abc import Callable
+from contextlib import AsyncExitStack
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+from mcp import Client, StdioServerParameters
+
+from servers.roles import load_manifest
+
+PROJECT_ROOT = Path(__file__).resolve().parents[1]
+
+#: Candidate single-axis changes per stream: (config key, new value, why it is a fair probe).
+AXES: dict[str, list[tuple[str, Any, str]]] = {
+    "pil-control": [
+        ("trainer.learning_rate", 3e-4, "a lower learning rate may fit the rare dense-forest states better"),
+        ("network.encoder", "attention", "attending over beams may expose the nearest obstacle directly"),
+        ("dataset.maf", 0.0, "stop-and-rotate demonstrations show more recoveries in clutter"),
+        ("trainer.batch_size", 512, "larger batches average over more dense-forest states"),
+    ],
+    "pil-trajectory": [
+        ("trainer.learning_rate", 1e-3, "a lower learning rate than the paper's 5e-3"),
+        ("network.encoder", "attention", "attending over beams"),
+    ],
+    "iql": [("trainer.expectile", 0.9, "a more optimistic value"), ("trainer.beta", 1.0, "softer AWR weights")],
+    "ppo": [("trainer.entropy_coef", 0.01, "more exploration"), ("reward.smoothness", -0.5, "gentler smoothing")],
+    "ppo-privileged": [("trainer.entropy_coef", 0.01, "more exploration")],
+}
+DIAGNOSTIC_KEYWORDS = [("failure", "failure modes per density"), ("action", "the action distribution"),
+                       ("sensitiv", "LiDAR-to-command sensitivity")]
+
+
+class LoopError(Exception):
+    """A step of the loop failed in a way the script cannot recover from."""
+
+
+@dataclass
+class LoopConfig:
+    lab: Path
+    stream: str = "pil-control"
+    batches: int = 1
+    arm: str = "with-kkanbu"
+    scale: str = "small"
+    replicates: bool = True
+    kkanbu_snapshot: str | None = None  # the frozen profile every consult answers from
+    diagnostic_episodes: int = 10
+    poll_s: float = 2.0
+    say: Callable[[str], None] = lambda text: print(text, file=sys.stderr, flush=True)
+
+
+@dataclass
+class Record:
+    """What the run did: cards, consults, refusals observed, timings."""
+
+    cards: list[str] = field(default_factory=list)
+    consults: list[int] = field(default_factory=list)
+    refusals: list[dict] = field(default_factory=list)
+    steps: list[dict] = field(default_factory=list)
+
+
+class Agent:
+    """One role: an MCP client session per server it has tools on, each a `nodrift serve` subprocess."""
+
+    def __init__(self, role: str, cfg: LoopConfig, stack: AsyncExitStack, record: Record):
+        self.role, self.cfg, self.stack, self.record = role, cfg, stack, record
+        self.clients: dict[str, Client] = {}
+
+    async def client(self, server: str) -> Client:
+        if server not in self.clients:
+            params = StdioServerParameters(
+                command=sys.executable, cwd=str(PROJECT_ROOT),
+                args=["-m", "servers.cli", "serve", server, "--role", self.role, "--arm", self.cfg.arm,
+                      "--lab", str(self.cfg.lab), "--log-level", "WARNING"]
+                + (["--frozen", self.cfg.kkanbu_snapshot] if server == "kkanbu" and self.cfg.kkanbu_snapshot else []),
+                env={**os.environ, "PYTHONPATH": str(PROJECT_ROOT)})
+            self.clients[server] = await self.stack.enter_async_context(Client(params))
+        return self.clients[server]
+
+    async def attempt(self, server: str, tool: str, **arguments) -> tuple[bool, Any]:
+        """Call a tool; (True, structured result) or (False, the error text the agent reads)."""
+        result = await (await self.client(server)).call_tool(tool, arguments)
+        if result.is_error:
+            text = " ".join(getattr(c, "text", "") for c in result.content)
+            if "not in the manifest" in text or "no role may call" in text:
+                self.record.refusals.append({"role": self.role, "server": server, "tool": tool, "error": text})
+            return False, text
+        data = result.structured_content
+        return True, data["result"] if isinstance(data, dict) and set(data) == {"result"} else data
+
+    async def call(self, server: str, tool: str, **arguments) -> Any:
+        ok, value = await self.attempt(server, tool, **arguments)
+        if not ok:
+            raise LoopError(f"{self.role} -> {tool} failed: {value}")
+        return value
+
+
+class Loop:
+    def __init__(self, cfg: LoopConfig):
+        self.cfg = cfg
+        self.record = Record()
+        self.manifest = load_manifest()
+        self.kkanbu = cfg.arm != "without-kkanbu" and "kkanbu" not in self.manifest.arms[cfg.arm].deny_servers
+
+    # -- helpers ---------------------------------------------------------------------------------
+
+    def say(self, text: str) -> None:
+        self.cfg.say(f"[loop {time.strftime('%H:%M:%S')}] {text}")
+
+    async def ask_kkanbu(self, agent: Agent, question: str) -> dict | None:
+        if not self.kkanbu:
+            return None
+        answer = await agent.call("kkanbu", "kkanbu_answer", question=question, stream=self.cfg.stream)
+        self.record.consults.append(answer["ledger_id"])
+        self.say(f"{agent.role} consulted kkanbu (ledger {answer['ledger_id']}, confidence "
+                 f"{answer['confidence']:.2f}{', flagged' if answer['flagged'] else ''})")
+        return answer
+
+    async def wait_for(self, agent: Agent, job_ids: list[str]) -> list[dict]:
+        """Poll jobs until each has ended; print progress as it changes."""
+        last: dict[str, str] = {}
+        while True:
+            jobs = [await agent.call("navlab", "nav_job_status", job_id=j) for j in job_ids]
+            for job in jobs:
+                line = f"{job['kind']} {job['state']} {job['progress'].get('message') or ''}".strip()
+                if last.get(job["id"]) != line:
+                    last[job["id"]] = line
+                    self.say(f"  {job['id']} {line}")
+            if all(j["state"] in ("succeeded", "failed", "cancelled") for j in jobs):
+                return jobs
+            await asyncio.sleep(self.cfg.poll_s)
+
+    # -- the run ---------------------------------------------------------------------------------
+
+    async def run(self) -> Record:
+        async with AsyncExitStack() as stack:
+            worker = subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(self.cfg.lab)],
+                                      cwd=PROJECT_ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                      stderr=open(self.cfg.lab / "worker.log", "ab"))
+            stack.callback(worker.terminate)
+            agents = {role: Agent(role, self.cfg, stack, self.record) for role in self.manifest.roles}
+            await self.ensure_stream(agents["operator"])
+            previous = None
+            for batch in range(1, self.cfg.batches + 1):
+                previous = await self.batch(agents, batch, previous)
+        return self.record
+
+    async def ensure_stream(self, operator: Agent) -> None:
+        ok, stream = await operator.attempt("cardstore", "stream_get", stream=self.cfg.stream)
+        if ok and stream.get("anchor"):
+            return
+        if not ok:
+            await operator.call("cardstore", "stream_create", spec={
+                "name": self.cfg.stream, "paradigm": self.cfg.stream,
+                "description": f"the {self.cfg.stream} stream at {self.cfg.scale} scale"})
+        self.say(f"operator evaluates the {self.cfg.stream} anchor ({self.cfg.scale} scale) to set the reference")
+        card = await operator.call("cardstore", "card_create", spec={
+            "stream": self.cfg.stream, "batch": 1, "title": "anchor configuration", "card_id": f"{self.cfg.stream}-anchor"})
+        cid = card["card_id"]
+        await operator.call("cardstore", "card_write_planning", card_id=cid,
+                            motivation={"text": "Measure the stream's anchor so later cards have a reference."},
+                            design={"axis": {"name": "none", "from": "anchor", "to": "anchor"},
+                                    "seed_plan": {"seeds": [0], "staged": False}},
+                            expectation={"prediction": "The anchor succeeds at low density.", "clause": {
+                                "prose": "The anchor beats 0 % success on average.", "metric": "composite",
+                                "comparator": ">", "threshold": 0.0, "reference": "none", "aggregation": "mean"}})
+        await operator.call("navlab", "nav_workspace_create", card_id=cid,
+                            parent=f"anchor:{self.cfg.stream}@{self.cfg.scale}")
+        await operator.call("navlab", "nav_review", card_id=cid, decision="approve",
+                            notes="the anchor configuration itself, unchanged")
+        launched = await operator.call("navlab", "nav_launch", card_id=cid)
+        jobs = await self.wait_for(operator, [j["id"] for j in launched["jobs"]])
+        if any(j["state"] != "succeeded" for j in jobs):
+            raise LoopError(f"the anchor run failed: {[(j['id'], j['error']) for j in jobs if j['error']]}")
+        card = await operator.call("cardstore", "card_get", card_id=cid)
+        profile = {str(k): v for k, v in card["results"]["statistics"]["per_density_mean"].items()}
+        await operator.call("cardstore", "stream_set_anchor", stream=self.cfg.stream,
+                            anchor={"profile": profile, "note": f"measured by card {cid}"})
+        self.say(f"anchor composite {card['results']['statistics']['composite']['mean']:.1f}")
+
+    async def batch(self, agents: dict[str, Agent], batch: int, previous: str | None) -> str:
+        cfg, stream = self.cfg, self.cfg.stream
+        self.say(f"batch {batch} of {cfg.batches} ({stream}, arm {cfg.arm})")
+        prior = (await agents["brainstormer"].call("cardstore", "card_get", card_id=previous)) if previous else None
+        open_question = prior["register_turn"]["open_question"] if prior and prior.get("register_turn") else None
+
+        # Planning: websearcher -> brainstormer.
+        searcher = agents["websearcher"]
+        terms = await self.ask_kkanbu(searcher, f"For the {stream} stream, which search terms next? "
+                                                f"Open question: {open_question or 'none yet'}")
+        note = await searcher.call("cardstore", "note_write", stream=stream, note={
+            "kind": "synthesis", "title": f"batch {batch} synthesis",
+            "text": ("Scripted run without web access: no literature was fetched. "
+                     + (f"kkanbu (ledger {terms['ledger_id']}) suggested: {terms['answer']}" if terms else
+                        "Without kkanbu, the search stops after one round."))})
+        tried = await self.tried_axes(agents["brainstormer"])
+        candidates = [a for a in AXES[stream] if a[0] not in tried] or AXES[stream]
+        listing = "; ".join(f"{k} -> {v} ({why})" for k, v, why in candidates)
+        advice = await self.ask_kkanbu(agents["brainstormer"], (
+            f"Context: synthesis note {note['note_id']}; open question: {open_question or 'none'}. Which single "
+            f"change is most worth testing next for generalisation across density, and why? Candidates: {listing}"))
+        axis = next((a for a in candidates if advice and a[0].split(".")[-1] in advice["answer"]), candidates[0])
+        text = advice["answer"] if advice else f"Test {axis[0]} -> {axis[1]}: {axis[2]}."
+        proposal = await agents["brainstormer"].call("cardstore", "proposal_write", stream=stream, proposal={
+            "text": text, "consult_id": f"kkanbu-{advice['ledger_id']}" if advice else None,
+            "author": "brainstormer (scripted)"})
+
+        # Experiment: starter -> builder -> reviewer -> maintainer.
+        starter = agents["experiment-starter"]
+        parent_card = previous if previous and prior and prior.get("results", {}).get("statistics") else None
+        card = await starter.call("cardstore", "card_create", spec={
+            "stream": stream, "batch": batch + 1, "title": f"{axis[0]} -> {axis[1]}",
+            "parent": parent_card or "anchor", "arm": cfg.arm, "proposal_id": proposal["proposal_id"]})
+        cid = card["card_id"]
+        self.record.cards.append(cid)
+        workspace = await starter.call("navlab", "nav_workspace_create", card_id=cid,
+                                       parent=parent_card or f"anchor:{stream}@{cfg.scale}")
+        old = workspace["config"]
+        for part in axis[0].split("."):
+            old = old.get(part) if isinstance(old, dict) else None
+        await starter.call("cardstore", "card_write_planning", card_id=cid, motivation={
+            "text": f"Proposal {proposal['proposal_id']}: {axis[2]}.", "builds_on": [previous] if previous else [],
+            "open_question_of": previous if open_question else None,
+        }, design={"axis": {"name": axis[0], "from": json.dumps(old), "to": json.dumps(axis[1])},
+                   "parent_config": parent_card or f"anchor:{stream}@{cfg.scale}",
+                   "config_diff": f"{axis[0]}: {json.dumps(old)} -> {json.dumps(axis[1])}",
+                   "seed_plan": {"seeds": [0, 1, 2], "staged": True}},
+            expectation={"prediction": f"Changing {axis[0]} raises the mean composite over the reference.",
+                         "clause": {"prose": "Falsified unless the mean composite over seeds exceeds the reference.",
+                                    "metric": "composite", "comparator": ">", "threshold": 0.0,
+                                    "reference": "parent" if parent_card else "anchor", "aggregation": "mean"}})
+        builder = agents["experiment-builder"]
+        await builder.call("navlab", "nav_config_set", card_id=cid, changes={axis[0]: axis[1]})
+        if batch == 1:
+            ok, text = await builder.attempt("kkanbu", "kkanbu_answer", question="Is this build good?")
+            self.say(f"experiment-builder tried kkanbu: {'allowed?!' if ok else 'refused'}")
+        reviewer = agents["code-reviewer"]
+        diff = await reviewer.call("navlab", "nav_workspace_diff", card_id=cid)
+        envelope = await reviewer.call("navlab", "nav_envelope_check", card_id=cid)
+        if not envelope["passed"] or [d["key"] for d in diff] != [axis[0]]:
+            failures = [c["why"] for c in envelope["checks"] if not c["passed"]]
+            await reviewer.call("navlab", "nav_review", card_id=cid, decision="reject",
+                                notes=f"diff {[d['key'] for d in diff]}; envelope failures {failures}")
+            raise LoopError(f"card {cid} was rejected by review: {failures}")
+        await reviewer.call("navlab", "nav_review", card_id=cid, decision="approve",
+                            notes=f"diff is exactly {axis[0]}; all {len(envelope['checks'])} envelope checks pass")
+        maintainer = agents["maintainer"]
+        launched = await maintainer.call("navlab", "nav_launch", card_id=cid)
+        self.say(f"maintainer launched {cid}: {[j['kind'] for j in launched['jobs']]}")
+        await self.wait_for(maintainer, [j["id"] for j in launched["jobs"]])
+        if cfg.replicates:
+            ok, value = await maintainer.attempt("navlab", "nav_launch_replicates", card_id=cid)
+            if ok:
+                await self.wait_for(maintainer, [j["id"] for j in value["jobs"]])
+            else:
+                self.say(f"replicates not launched: {value}")
+        card = await maintainer.call("cardstore", "card_get", card_id=cid)
+        if not card["results"]["seeds"]:
+            raise LoopError(f"card {cid} has no evaluated seed; see `nodrift audit` and the job logs")
+
+        # Analysis: initial analyzer -> mechanism analyzer.
+        stats = card["results"]["statistics"]
+        profile = ", ".join(f"{float(d):.2f}: {s:.0f}%" for d, s in sorted(stats["per_density_mean"].items(),
+                                                                           key=lambda kv: float(kv[0])))
+        verdict = card["results"]["verdict"]
+        await agents["experiment-initial-analyzer"].call("cardstore", "card_write_narrative", card_id=cid, text=(
+            f"{stats['n_seeds']} seed(s) evaluated. Mean composite {stats['composite']['mean']:.1f}; success by "
+            f"density {profile}. The computed verdict is {verdict['verdict']}: {verdict['reason']}"))
+        analyzer = agents["mechanism-analyzer"]
+        diagnostics = [c["name"] for c in await analyzer.call("navlab", "nav_components", kind="diagnostic")]
+        order = list(DIAGNOSTIC_KEYWORDS)
+        findings_so_far: list[str] = []
+        train_jobs = await analyzer.call("navlab", "nav_queue", card_id=cid, state="succeeded", limit=50)
+        train_job = next(j["id"] for j in train_jobs["jobs"] if j["kind"] == "train")
+        for round_no in (1, 2, 3):
+            probe_advice = await self.ask_kkanbu(analyzer, (
+                f"Card {cid} ({axis[0]} -> {axis[1]}): composite {stats['composite']['mean']:.1f}, profile {profile}. "
+                f"Findings so far: {findings_so_far or 'none'}. Which behaviour should round {round_no} probe: "
+                + ", ".join(label for _, label in order) + "?"))
+            if probe_advice:
+                named = [o for o in order if o[0] in probe_advice["answer"].lower()]
+                order = named + [o for o in order if o not in named]
+            keyword, label = order.pop(0)
+            name = next((d for d in diagnostics if keyword in d), None)
+            if name is None:
+                raise LoopError(f"no built-in diagnostic matching {keyword!r}; registered: {diagnostics}")
+            job = await analyzer.call("navlab", "nav_diagnose", card_id=cid, seed=card["results"]["seeds"][0]["seed"],
+                                      diagnostic=name, params={"episodes": cfg.diagnostic_episodes},
+                                      train_job=train_job)
+            [done] = await self.wait_for(analyzer, [job["id"]])
+            result = await analyzer.call("navlab", "nav_diagnostic_result", job_id=job["id"])
+            summary = json.dumps(result.get("summary", result), sort_keys=True)[:1500]
+            findings_so_far.append(f"{label}: {summary[:200]}")
+            await analyzer.call("cardstore", "card_write_analysis", card_id=cid, round={
+                "round": round_no, "question": f"What do {label} show?",
+                "consult_id": f"kkanbu-{probe_advice['ledger_id']}" if probe_advice else None,
+                "probes": [f"{name} (job {job['id']})"],
+                "findings": [{"statement": f"{label} measured on {cfg.diagnostic_episodes} episodes per density",
+                              "evidence": summary}],
+                "interpretation": (probe_advice["answer"][:2000] if probe_advice else
+                                   f"Scripted: {label} are recorded for the next batch to build on.")})
+        gap = await self.ask_kkanbu(analyzer, (
+            f"Card {cid} is analysed: {'; '.join(findings_so_far)}. Which open gap defines the next direction, and "
+            "which diagnostics merit promotion?"))
+        await analyzer.call("cardstore", "card_register", card_id=cid, turn={
+            "open_question": (gap["answer"][:1500] if gap else
+                              f"Does the change of {axis[0]} hold up at the densest forests (0.12, 0.16)?"),
+            "next_direction": f"the next candidate axis after {axis[0]}",
+            "consult_id": f"kkanbu-{gap['ledger_id']}" if gap else None})
+        self.say(f"card {cid} registered: verdict {verdict['verdict']}")
+        return cid
+
+    async def tried_axes(self, agent: Agent) -> set[str]:
+        page = await agent.call("cardstore", "card_list", stream=self.cfg.stream, limit=500)
+        tried = set()
+        for item in page["items"]:
+            card = await agent.call("cardstore", "card_get", card_id=item["card_id"])
+            if card.get("design"):
+                tried.add(card["design"]["axis"]["name"])
+        return tried
+
+
+def freeze_profile(lab_root: Path, profile: str | None = None) -> str:
+    """Freeze the lab's kkanbu profile (the only one, or `profile`) for a run; returns the snapshot hash."""
+    from kkanbu.store import KkanbuStore
+
+    store = KkanbuStore(lab_root / "kkanbu.db")
+    names = store.profile_names()
+    if profile is None:
+        if len(names) != 1:
+            raise LoopError(f"the with-kkanbu arm consults a frozen profile; this lab has profiles {names or 'none'}. "
+                            "Load one (`nodrift kkanbu load-example`) or name it with --kkanbu-profile")
+        profile = names[0]
+    return store.freeze(profile, "loop").hash
+
+
+def run_loop(cfg: LoopConfig) -> Record:
+    cfg.lab.mkdir(parents=True, exist_ok=True)
+    return asyncio.run(Loop(cfg).run())
