@@ -88,19 +88,23 @@ def listing(kind: str | None = None) -> list[ComponentInfo]:
 
 def declared(workspace: Path) -> set[tuple[str, str]]:
     """(kind, name) pairs a workspace's plugins register, read statically (nothing is imported)."""
-    import ast
-
     found = set()
     for path in sorted((workspace / "plugins").glob("*.py")):
-        try:
-            tree = ast.parse(path.read_text(encoding="utf-8"))
-        except (SyntaxError, UnicodeDecodeError):
-            continue
-        for node in ast.walk(tree):
-            if (isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
-                    and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])):
-                found.add((node.args[0].value, node.args[1].value))
+        found |= declared_in(path)
     return found
+
+
+def declared_in(path: Path) -> set[tuple[str, str]]:
+    """(kind, name) pairs one plugin file registers with constant arguments, read statically."""
+    import ast
+
+    try:
+        tree = ast.parse(Path(path).read_text(encoding="utf-8"))
+    except (SyntaxError, UnicodeDecodeError):
+        return set()
+    return {(node.args[0].value, node.args[1].value) for node in ast.walk(tree)
+            if isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
+            and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])}
 
 
 def check_names(config, workspace: Path | None) -> None:
@@ -120,20 +124,26 @@ def load_plugins(workspace: Path, label: str) -> list[str]:
     """Import every ``plugins/*.py`` of a workspace; a plugin that raises is a clear error."""
     loaded = []
     for path in sorted((workspace / "plugins").glob("*.py")):
-        module_name = f"nodrift_plugins.{label}.{path.stem}".replace("-", "_")
-        spec = importlib.util.spec_from_file_location(module_name, path)
-        module = importlib.util.module_from_spec(spec)
-        _loading_source.append(f"plugin {label}/{path.name}")
-        try:
-            spec.loader.exec_module(module)
-        except Exception as exc:
-            raise ComponentError(f"plugin {path.name} of workspace {label!r} raised at import: "
-                                 f"{type(exc).__name__}: {exc}; fix the file and try again") from None
-        finally:
-            _loading_source.pop()
-        sys.modules[module_name] = module
+        load_file(path, f"nodrift_plugins.{label}.{path.stem}", f"plugin {label}/{path.name}",
+                  f"plugin {path.name} of workspace {label!r}")
         loaded.append(path.name)
     return loaded
+
+
+def load_file(path: Path, module_name: str, source: str, what: str) -> None:
+    """Import one plugin file; what it registers is marked with `source`; an import error is clear."""
+    module_name = module_name.replace("-", "_")
+    spec = importlib.util.spec_from_file_location(module_name, path)
+    module = importlib.util.module_from_spec(spec)
+    _loading_source.append(source)
+    try:
+        spec.loader.exec_module(module)
+    except Exception as exc:
+        raise ComponentError(f"{what} raised at import: {type(exc).__name__}: {exc}; fix the file and try "
+                             "again") from None
+    finally:
+        _loading_source.pop()
+    sys.modules[module_name] = module
 
 
 # Built-ins that the trainers implement; registered here so configurations can name them.
