@@ -33,6 +33,7 @@ from navlab.errors import NavlabError
 from navlab.jobs import Job, JobQueue
 from navlab.jobs.worker import PROJECT_ROOT
 from navlab.review import ApprovalStatus, Review, ReviewBook
+from navlab.toolkit import Toolkit
 from navlab.workspace import ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
 
 OFFLINE = ("pil-control", "pil-trajectory", "iql")
@@ -64,6 +65,7 @@ class NavLab:
         self.workspaces = Workspaces(self.root / "workspaces")
         self.queue = JobQueue(self.root)
         self.reviews = ReviewBook(self.root / "navlab.db")
+        self.toolkit = Toolkit(self.root)
         self.cards = cards
         self.queue.conn.execute("CREATE TABLE IF NOT EXISTS pins (name TEXT PRIMARY KEY, value TEXT NOT NULL)")
 
@@ -264,6 +266,54 @@ class NavLab:
                 raise LaunchError(f"job {job_id!r} failed at {job.finished}; append a debug note to card "
                                   f"{job.card_id!r} (what failed, what you changed) before relaunching it")
         return self.queue.requeue(job_id)
+
+    # -- diagnostics ---------------------------------------------------------------------------------
+
+    def diagnostic_names(self, card_id: str) -> dict[str, list[str]]:
+        """Diagnostics a diagnose job of `card_id` can run: built-in, promoted toolkit, the card's plugins
+        (read statically; nothing of the workspace is imported here)."""
+        import navlab.diagnostics  # noqa: F401  (registers the built-ins; no JAX)
+
+        plugins = components.declared(self.workspaces.path(card_id)) if self.workspaces.path(card_id).is_dir() \
+            else set()
+        return {"built-in": sorted(c.name for c in components.listing("diagnostic") if c.source == "navlab"),
+                "toolkit": self.toolkit.promoted_names(),
+                "workspace": sorted(n for k, n in plugins if k == "diagnostic")}
+
+    def _train_job(self, card_id: str, seed: int, train_job: str | None) -> Job:
+        if train_job:
+            job = self.queue.get(train_job)
+            if job.kind != "train" or job.card_id != card_id:
+                raise LaunchError(f"job {train_job!r} is a {job.kind} job of card {job.card_id!r}; name a train job "
+                                  f"of card {card_id!r}")
+            return job
+        jobs = [j for j in self.queue.list(card_id=card_id, limit=10_000)[0]
+                if j.kind == "train" and j.spec.get("seed") == seed]
+        usable = [j for j in jobs if j.state == "succeeded"] or [j for j in jobs if j.state in ("queued", "running")]
+        if not usable:
+            seen = ", ".join(f"{j.id} seed {j.spec.get('seed')} {j.state}" for j in
+                             self.queue.list(card_id=card_id, limit=10_000)[0] if j.kind == "train")
+            raise LaunchError(f"card {card_id!r} has no succeeded, queued or running train job for seed {seed}; "
+                              f"its train jobs: {seen or 'none (launch the card first)'}")
+        return usable[0]
+
+    def diagnose(self, card_id: str, seed: int, diagnostic: str, params: dict[str, Any],
+                 train_job: str | None = None) -> Job:
+        """Queue a diagnose job on the checkpoint of the card's train job for `seed` (the newest succeeded
+        one, else one still queued or running, which it then waits for)."""
+        from navlab.diagnostics import check_params
+
+        names = self.diagnostic_names(card_id)
+        if not any(diagnostic in group for group in names.values()):
+            listing = "; ".join(f"{k}: {', '.join(v) or 'none'}" for k, v in names.items())
+            raise components.ComponentError(f"unknown diagnostic {diagnostic!r}; registered: {listing}")
+        if diagnostic in names["built-in"] and diagnostic not in names["workspace"]:
+            check_params(components.get("diagnostic", diagnostic).factory, diagnostic, params)
+        train = self._train_job(card_id, seed, train_job)
+        spec = {"card_id": card_id, "seed": train.spec.get("seed", seed), "diagnostic": diagnostic,
+                "params": params, "train_job": train.id, "config": train.spec["config"],
+                "workspace": train.spec.get("workspace")}
+        return self.queue.submit("diagnose", spec, card_id=card_id, depends_on=[train.id])
 
     def dashboard(self) -> str:
         """Markdown: the queue, running jobs with progress, latest results per stream."""

@@ -10,6 +10,7 @@ from __future__ import annotations
 import atexit
 import subprocess
 import sys
+from pathlib import Path
 from typing import Annotated, Any, Literal
 
 from mcp.server.mcpserver import Image
@@ -19,13 +20,16 @@ from pydantic import BaseModel, Field
 from cards.errors import CardsError
 from cards.lab import open_lab_store
 from navlab import components
+from navlab import diagnostics  # noqa: F401  (registers the built-in diagnostics; imports no JAX)
 from navlab.anchors import STREAMS, anchor_config
 from navlab.envelope import EnvelopeReport
 from navlab.errors import NavlabError
 from navlab.jobs import Job
+from navlab.jobs.queue import Artefact, Progress
 from navlab.jobs.worker import PROJECT_ROOT
 from navlab.lab import Launched, NavLab
 from navlab.review import ApprovalStatus, Review
+from navlab.toolkit import ToolkitEntry
 from navlab.workspace import DiffEntry, ExperimentConfig, FileInfo, WorkspaceInfo
 from servers.app import NodriftServer, ServerConfig
 from servers.enforce import current_caller
@@ -47,6 +51,19 @@ class JobLog(BaseModel):
     job_id: str
     state: str
     lines: str
+
+
+class DiagnosticResult(BaseModel):
+    job_id: str
+    state: str
+    diagnostic: str
+    card_id: str | None
+    seed: int | None
+    train_job: str | None
+    progress: Progress
+    result: dict[str, Any] | None = Field(description="the diagnostic's record (diagnostic.json) once succeeded")
+    error: str | None
+    artefacts: list[Artefact]
 
 
 class AnchorInfo(BaseModel):
@@ -214,6 +231,112 @@ def build(config: ServerConfig) -> NodriftServer:
         anchor = lab.cards.get_stream(cards[0].header.stream).anchor
         path = density_profile_png(cards, anchor, server.lab.root / "runs" / "plots")
         return Image(path=path)
+
+    def diagnose_job(job_id: str, *, succeeded: bool = False) -> Job:
+        job = lab.queue.get(job_id)
+        if job.kind != "diagnose":
+            raise ToolError(f"job {job_id!r} is a {job.kind} job; give the id of a diagnose job (from nav_diagnose)")
+        if succeeded and job.state != "succeeded":
+            raise ToolError(f"diagnose job {job_id!r} is {job.state}"
+                            + (f" ({job.error})" if job.error else "; wait for it (nav_diagnostic_result)"))
+        return job
+
+    def plots_dir(job_id: str):
+        out = lab.queue.runs / job_id / "plots"
+        out.mkdir(parents=True, exist_ok=True)
+        return out
+
+    @server.tool(read_only=True)
+    async def nav_plot_episode(job_id: JobId, episode: Annotated[int, Field(
+            ge=0, le=7, description="which recorded episode of the rollout job (0 = the first index)")] = 0,
+                               step: Annotated[int | None, Field(ge=0, description="the step whose LiDAR is "
+                                                                 "drawn; omit for the last")] = None) -> Image:
+        """PNG: top-down view of one episode a `rollout` diagnose job recorded (trees, path, LiDAR at a step)."""
+        import numpy as np
+
+        from navlab.plots import rollout_episode_png
+
+        job = diagnose_job(job_id, succeeded=True)
+        path = lab.queue.runs / job_id / "rollout.npz"
+        if not path.is_file():
+            raise ToolError(f"diagnose job {job_id!r} ran {job.spec.get('diagnostic')!r}, which recorded no "
+                            "rollout; run nav_diagnose with diagnostic 'rollout' first")
+        data = dict(np.load(path))
+        if episode >= len(data["steps"]):
+            raise ToolError(f"job {job_id!r} recorded {len(data['steps'])} episodes; episode is 0 to "
+                            f"{len(data['steps']) - 1}")
+        name = f"episode-{episode}-step-{'last' if step is None else step}.png"
+        return Image(path=rollout_episode_png(data, episode, plots_dir(job_id) / name, step))
+
+    @server.tool(read_only=True)
+    async def nav_plot_actions(job_id: JobId) -> Image:
+        """PNG: the vx / vy / vyaw histograms of an `action-distribution` diagnose job."""
+        from navlab.plots import action_histograms_png
+
+        job = diagnose_job(job_id, succeeded=True)
+        result = (job.result or {}).get("result") or {}
+        if "axes" not in result:
+            raise ToolError(f"diagnose job {job_id!r} ran {job.spec.get('diagnostic')!r}, which has no action "
+                            "histograms; run nav_diagnose with diagnostic 'action-distribution'")
+        return Image(path=action_histograms_png(result, plots_dir(job_id) / "actions.png"))
+
+    @server.tool(read_only=True)
+    async def nav_diagnostic_image(job_id: JobId, name: Annotated[str, Field(
+            min_length=1, max_length=200, description="file name of a PNG the job wrote, e.g. failure-modes.png")]
+                                   ) -> Image:
+        """PNG: one figure a diagnose job wrote (its artefacts list them), e.g. a plugin diagnostic's plot."""
+        job = diagnose_job(job_id, succeeded=True)
+        pngs = {Path(a.path).name: a.path for a in job.artefacts if a.path.endswith(".png")}
+        if name not in pngs:
+            raise ToolError(f"diagnose job {job_id!r} wrote no {name!r}; its PNGs: {', '.join(sorted(pngs)) or 'none'}")
+        return Image(path=pngs[name])
+
+    # -- diagnostics and the shared toolkit -------------------------------------------------------
+
+    @server.tool()
+    async def nav_diagnose(card_id: CardId, seed: Annotated[int, Field(ge=0, description="the trained seed")],
+                           diagnostic: Annotated[str, Field(min_length=1, max_length=64, description=(
+                               "failure-modes, action-distribution, lidar-sensitivity, rollout, a promoted toolkit "
+                               "diagnostic, or one the card's plugins register"))],
+                           params: Annotated[dict[str, Any] | None, Field(description=(
+                               "the diagnostic's parameters (nav_components kind=diagnostic lists the built-ins'), "
+                               "e.g. {'episodes': 10}"))] = None,
+                           train_job: Annotated[str | None, Field(description=(
+                               "a train job id; omit for the card's newest train job of this seed"))] = None) -> Job:
+        """Queue a diagnostic of a trained seed (runs in a worker); poll it with nav_diagnostic_result."""
+        return lab.diagnose(card_id, seed, diagnostic, params or {}, train_job)
+
+    @server.tool(read_only=True)
+    async def nav_diagnostic_result(job_id: JobId) -> DiagnosticResult:
+        """A diagnose job's state and, once it succeeded, its result and files (JSON, PNGs, rollout.npz)."""
+        lab.queue.reap()
+        job = diagnose_job(job_id)
+        return DiagnosticResult(job_id=job.id, state=job.state, diagnostic=job.spec.get("diagnostic", ""),
+                                card_id=job.card_id, seed=job.spec.get("seed"), train_job=job.spec.get("train_job"),
+                                progress=job.progress, result=job.result, error=job.error, artefacts=job.artefacts)
+
+    @server.tool(read_only=True)
+    async def nav_toolkit_list(state: Literal["pending", "promoted"] | None = None) -> list[ToolkitEntry]:
+        """The shared toolkit: diagnostics proposed from workspaces; promoted ones run for every card."""
+        return lab.toolkit.list(state)
+
+    @server.tool()
+    async def nav_toolkit_propose(card_id: CardId, name: Annotated[str, Field(
+            min_length=1, max_length=48, description="the diagnostic's registered name")],
+                                  description: Annotated[str, Field(min_length=1, max_length=2000, description=(
+                                      "what it measures and how to read its result"))]) -> ToolkitEntry:
+        """Propose a diagnostic that the card's workspace plugins register for the shared toolkit (pending)."""
+        caller = current_caller()
+        return lab.toolkit.propose(card_id, lab.workspaces.path(card_id), name, description,
+                                   caller.role if caller else "unknown")
+
+    @server.tool()
+    async def nav_toolkit_promote(name: Annotated[str, Field(min_length=1, max_length=48)]) -> ToolkitEntry:
+        """Operator: promote a pending toolkit diagnostic so every analysing role can run it."""
+        caller = current_caller()
+        if caller is None or caller.role != "operator":
+            raise ToolError("only the operator may promote a toolkit diagnostic")
+        return lab.toolkit.promote(name, caller.role)
 
     # -- resources -------------------------------------------------------------------------------
 
