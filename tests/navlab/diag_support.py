@@ -6,8 +6,9 @@ import os
 from pathlib import Path
 
 import jax
+import pytest
 
-from navlab import pipeline
+from navlab import components, pipeline
 from navlab.anchors import anchor_config
 from navlab.checkpoints import save_checkpoint
 from navlab.jobs import JobQueue
@@ -50,3 +51,14 @@ def run_in_process(lab: Path, job_id: str) -> int:
     claimed = queue.claim("test", os.getpid())
     assert claimed is not None and claimed.id == job_id, claimed
     return run(lab, job_id)
+
+
+@pytest.fixture
+def registry():
+    """Plugins loaded by a test leave the component registry as it was (built-ins registered first)."""
+    import navlab.diagnostics  # noqa: F401
+
+    saved = dict(components._REGISTRY)
+    yield
+    components._REGISTRY.clear()
+    components._REGISTRY.update(saved)

@@ -16,6 +16,7 @@ from navlab import diagnostics as D
 from navlab.env import make_env
 from navlab.evaluation import EvalConfig, evaluation_set, rollout
 from navlab.jobs import JobQueue
+from tests.navlab.diag_support import registry  # noqa: F401  (a fixture)
 from tests.navlab.diag_support import finished_train_job, run_in_process, tiny_config, tiny_params
 
 STEPS = 250  # one recorder chunk: episodes still running at the end report "running"
@@ -25,15 +26,6 @@ STEPS = 250  # one recorder chunk: episodes still running at the end report "run
 def tiny():
     exp = tiny_config()
     return exp, pipeline.make_policy(exp, pipeline.trainer_config(exp)), tiny_params(exp)
-
-
-@pytest.fixture
-def registry():
-    """Plugins loaded by a test leave the registry as it was."""
-    saved = dict(components._REGISTRY)
-    yield
-    components._REGISTRY.clear()
-    components._REGISTRY.update(saved)
 
 
 def subject(policy_fn, params, exp, tmp_path):
