@@ -6,7 +6,7 @@ its built-ins; a workspace plugin (``plugins/*.py``) adds its own with the same 
     from navlab.components import register
 
     @register("diagnostic", "turn-rate", params={"window": "steps averaged (int)"})
-    def turn_rate(rollout, window=10): ...
+    def turn_rate(subject, window=10): ...   # -> dict; see navlab.diagnostics for `subject`
 
 Plugins may add modules around the core network and analysis tools; they may not touch the
 environment or the evaluation (the envelope check reads their imports).

@@ -197,7 +197,11 @@ class Subject:
         return record(self.policy_fn, self.params, **kwargs)
 
     def artefact(self, path: str | Path, kind: str) -> str:
-        self.artefacts.append((str(path), kind))
+        """Register a file the diagnostic wrote; it must lie in ``out_dir``."""
+        resolved = Path(path).resolve()
+        if not resolved.is_relative_to(self.out_dir.resolve()):
+            raise DiagnosticError(f"artefact {path} lies outside the job's folder {self.out_dir}; write it there")
+        self.artefacts.append((str(resolved), kind))
         return str(path)
 
     def write_json(self, name: str, data: dict) -> str:
@@ -293,8 +297,8 @@ def failure_modes(subject: Subject, episodes: int = 10, densities: Any = None, s
     result = {
         "per_density": per,
         "collision_angle": {"bin_edges_deg": edges.tolist(), **angle_summary(angles)},
-        "episodes": [{"density": round(float(rec.density[b]), 4), "index": int(rec.index[b]), "outcome": rec.outcome_name(b),
-                      "steps": int(rec.steps[b]), "stuck": bool(stuck[b]),
+        "episodes": [{"density": round(float(rec.density[b]), 4), "index": int(rec.index[b]),
+                      "outcome": rec.outcome_name(b), "steps": int(rec.steps[b]), "stuck": bool(stuck[b]),
                       "collision_angle_deg": None if np.isnan(angles[b]) else round(float(angles[b]), 2)}
                      for b in range(len(rec.outcome))],
         "definitions": {

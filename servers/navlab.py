@@ -286,7 +286,9 @@ def build(config: ServerConfig) -> NodriftServer:
                                    ) -> Image:
         """PNG: one figure a diagnose job wrote (its artefacts list them), e.g. a plugin diagnostic's plot."""
         job = diagnose_job(job_id, succeeded=True)
-        pngs = {Path(a.path).name: a.path for a in job.artefacts if a.path.endswith(".png")}
+        run_dir = (lab.queue.runs / job_id).resolve()
+        pngs = {Path(a.path).name: a.path for a in job.artefacts
+                if a.path.endswith(".png") and Path(a.path).resolve().is_relative_to(run_dir)}
         if name not in pngs:
             raise ToolError(f"diagnose job {job_id!r} wrote no {name!r}; its PNGs: {', '.join(sorted(pngs)) or 'none'}")
         return Image(path=pngs[name])

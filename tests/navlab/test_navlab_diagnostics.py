@@ -167,3 +167,11 @@ def test_a_failing_diagnostic_fails_its_job_with_the_reason(tmp_path, registry):
                                     "config": tiny_config().model_dump(mode="json")}, card_id="card-a")
     assert run_in_process(lab, job.id) == 1
     assert "must name 1 to 8 episodes" in queue.get(job.id).error
+
+
+def test_an_artefact_outside_the_job_folder_is_refused(tmp_path):
+    sub = subject(None, None, tiny_config(), tmp_path / "run")
+    (tmp_path / "run").mkdir()
+    with pytest.raises(D.DiagnosticError, match="outside the job's folder"):
+        sub.artefact(tmp_path / "elsewhere.png", "plot")
+    assert sub.artefact(tmp_path / "run" / "a.png", "plot").endswith("a.png")
