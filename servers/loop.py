@@ -250,6 +250,7 @@ class Loop:
         old = workspace["config"]
         for part in axis[0].split("."):
             old = old.get(part) if isinstance(old, dict) else None
+        old = "(the trainer's default)" if old is None else old
         await starter.call("cardstore", "card_write_planning", card_id=cid, motivation={
             "text": f"Proposal {proposal['proposal_id']}: {axis[2]}.", "builds_on": [previous] if previous else [],
             "open_question_of": previous if open_question else None,
