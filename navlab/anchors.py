@@ -1,8 +1,9 @@
 """The five paradigm streams and their anchor configurations (the parent of every first card).
 
-Each stream has a paper-scale anchor (ARCHITECTURE.md §4, paper appendix B) and a small one that
-trains in minutes on a CPU; a workspace's parent names one as ``anchor:<stream>`` or
-``anchor:<stream>@small``. Trainer fields are overrides of the paradigm's defaults.
+Each stream has a paper-scale anchor (ARCHITECTURE.md §4, paper appendix B), a small one that
+trains in minutes on a CPU, and a tiny one for tests (seconds of training; the evaluation sweep is
+the pinned one at every scale). A workspace's parent names one as ``anchor:<stream>`` or
+``anchor:<stream>@small`` / ``@tiny``. Trainer fields are overrides of the paradigm's defaults.
 """
 
 from __future__ import annotations
@@ -16,8 +17,8 @@ STREAMS = {
     "ppo": "ppo",
     "ppo-privileged": "ppo-privileged",
 }
-PAPER_TRANSITIONS = 8_650_000
-SMALL_TRANSITIONS = 60_000
+SCALES = ("paper", "small", "tiny")
+TRANSITIONS = {"paper": 8_650_000, "small": 60_000, "tiny": 10_000}
 
 # Steps and batch sizes of appendix B (paper) and of a CPU run of minutes (small).
 _TRAINER = {
@@ -27,6 +28,11 @@ _TRAINER = {
     ("pil-trajectory", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 300},
     ("iql", "paper"): {"steps": 600_000, "batch_size": 256},
     ("iql", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 100},
+    ("pil-control", "tiny"): {"steps": 300, "batch_size": 128, "warmup_steps": 30},
+    ("pil-trajectory", "tiny"): {"steps": 300, "batch_size": 128, "warmup_steps": 30},
+    ("iql", "tiny"): {"steps": 300, "batch_size": 128, "warmup_steps": 30},
+    ("ppo", "tiny"): {"total_steps": 50_000, "num_envs": 32},
+    ("ppo-privileged", "tiny"): {"total_steps": 50_000, "num_envs": 32},
     ("ppo", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
     ("ppo", "small"): {"total_steps": 400_000, "num_envs": 64},
     ("ppo-privileged", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
@@ -39,17 +45,17 @@ def parse_anchor(ref: str) -> tuple[str, str]:
     body = ref.removeprefix("anchor:")
     stream, _, scale = body.partition("@")
     scale = scale or "paper"
-    if stream not in STREAMS or scale not in ("paper", "small"):
-        raise WorkspaceError(f"unknown anchor {ref!r}; anchors are 'anchor:<stream>[@small]' with stream one of "
-                             f"{', '.join(STREAMS)}")
+    if stream not in STREAMS or scale not in SCALES:
+        raise WorkspaceError(f"unknown anchor {ref!r}; anchors are 'anchor:<stream>[@small|@tiny]' with stream one "
+                             f"of {', '.join(STREAMS)}")
     return stream, scale
 
 
 def anchor_config(stream: str, scale: str = "paper") -> ExperimentConfig:
-    """The anchor configuration of `stream` at `scale` ('paper' or 'small')."""
+    """The anchor configuration of `stream` at `scale` ('paper', 'small' or 'tiny')."""
     stream, scale = parse_anchor(f"anchor:{stream}@{scale}")
     offline = STREAMS[stream] in ("pil-control", "pil-trajectory", "iql")
-    transitions = PAPER_TRANSITIONS if scale == "paper" else SMALL_TRANSITIONS
+    transitions = TRANSITIONS[scale]
     return ExperimentConfig(
         stream=stream,
         paradigm=STREAMS[stream],

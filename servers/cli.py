@@ -169,7 +169,7 @@ def cmd_loop(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from servers.demo import run_demo
 
-    return run_demo(lab=args.lab, arm=args.arm, replicates=args.replicates)
+    return run_demo(lab=args.lab, arm=args.arm, replicates=args.replicates, scale=args.scale)
 
 
 def cmd_trace(args: argparse.Namespace) -> int:
@@ -281,7 +281,7 @@ def parser() -> argparse.ArgumentParser:
     loop.add_argument("--stream", default="pil-control")
     loop.add_argument("--batches", type=int, default=1)
     loop.add_argument("--arm")
-    loop.add_argument("--scale", choices=["small", "paper"], default="small")
+    loop.add_argument("--scale", choices=["tiny", "small", "paper"], default="small")
     loop.add_argument("--no-replicates", action="store_true", help="stop after seed 1 of each card")
     loop.add_argument("--kkanbu-profile", help="the profile to freeze and consult (default: the lab's only one)")
     lab_arg(loop)
@@ -291,6 +291,7 @@ def parser() -> argparse.ArgumentParser:
     demo.add_argument("--lab", default="nodrift-demo-lab", help="lab directory (default: ./nodrift-demo-lab)")
     demo.add_argument("--arm", default="with-kkanbu", choices=["with-kkanbu", "without-kkanbu"])
     demo.add_argument("--replicates", action="store_true", help="also run seeds 2 and 3 (several more minutes)")
+    demo.add_argument("--scale", choices=["tiny", "small"], default="small", help="tiny: seconds of training (tests)")
     demo.set_defaults(func=cmd_demo)
 
     tr = sub.add_parser("trace", help="the chain behind a card: consult -> proposal -> card -> jobs -> ...")

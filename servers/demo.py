@@ -30,13 +30,14 @@ def prepare_kkanbu(lab_root: Path) -> str:
     return freeze_profile(lab_root, "example")
 
 
-def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", replicates: bool = False) -> int:
+def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", replicates: bool = False,
+             scale: str = "small") -> int:
     started = time.monotonic()
     root = open_lab(lab).root
-    say(f"nodrift demo: lab {root}, arm {arm}")
+    say(f"nodrift demo: lab {root}, arm {arm}, {scale} scale")
     snapshot = prepare_kkanbu(root)
     say(f"kkanbu: example profile frozen as snapshot {snapshot[:16]}")
-    record = run_loop(LoopConfig(lab=root, stream="pil-control", batches=1, arm=arm, scale="small",
+    record = run_loop(LoopConfig(lab=root, stream="pil-control", batches=1, arm=arm, scale=scale,
                                  replicates=replicates, kkanbu_snapshot=snapshot if arm == "with-kkanbu" else None))
     card_id = record.cards[-1]
 

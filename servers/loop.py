@@ -59,6 +59,7 @@ AXES: dict[str, list[tuple[str, Any, str]]] = {
     "ppo": [("trainer.entropy_coef", 0.01, "more exploration"), ("reward.smoothness", -0.5, "gentler smoothing")],
     "ppo-privileged": [("trainer.entropy_coef", 0.01, "more exploration")],
 }
+DIAGNOSTIC_EPISODES = {"tiny": 2, "small": 10, "paper": 50}
 DIAGNOSTIC_KEYWORDS = [("failure", "failure modes per density"), ("action", "the action distribution"),
                        ("sensitiv", "LiDAR-to-command sensitivity")]
 
@@ -76,7 +77,7 @@ class LoopConfig:
     scale: str = "small"
     replicates: bool = True
     kkanbu_snapshot: str | None = None  # the frozen profile every consult answers from
-    diagnostic_episodes: int = 10
+    diagnostic_episodes: int | None = None  # per density; default by scale (DIAGNOSTIC_EPISODES)
     poll_s: float = 2.0
     say: Callable[[str], None] = lambda text: print(text, file=sys.stderr, flush=True)
 
@@ -129,6 +130,8 @@ class Agent:
 
 class Loop:
     def __init__(self, cfg: LoopConfig):
+        if cfg.diagnostic_episodes is None:
+            cfg.diagnostic_episodes = DIAGNOSTIC_EPISODES[cfg.scale]
         self.cfg = cfg
         self.record = Record()
         self.manifest = load_manifest()

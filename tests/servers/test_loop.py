@@ -1,0 +1,45 @@
+"""The research loop end to end: `nodrift demo` at tiny scale in both arms, its trace, its refusals."""
+
+from __future__ import annotations
+
+import json
+
+import pytest
+
+from cards.lab import open_lab_store
+from tests.servers.support import nodrift_cli
+
+pytestmark = pytest.mark.slow
+
+
+def test_demo_in_both_arms_then_trace(tmp_path):
+    lab = tmp_path / "lab"
+    with_arm = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "with-kkanbu", timeout=1500)
+    assert with_arm.returncode == 0, with_arm.stderr[-3000:]
+    assert "density-success plot:" in with_arm.stdout and "nodrift audit" in with_arm.stdout
+    assert "experiment-builder -> kkanbu_answer" in with_arm.stdout  # the builder tried kkanbu and was refused
+    without = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "without-kkanbu", timeout=1500)
+    assert without.returncode == 0, without.stderr[-3000:]
+    assert "kkanbu consults: 0" in without.stdout
+
+    store = open_lab_store(lab)
+    cards = [c for c in store.list_cards(stream="pil-control").items if c.card_id != "pil-control-anchor"]
+    assert [c.arm for c in cards] == ["with-kkanbu", "without-kkanbu"]
+    for summary in cards:
+        card = store.get(summary.card_id)
+        assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
+        assert card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
+        proposal = store.get_proposal(card.header.proposal_id)
+        assert (proposal.consult_id is not None) == (summary.arm == "with-kkanbu")
+    assert store.verify().ok
+
+    trace = nodrift_cli("trace", cards[0].card_id, "--lab", str(lab))
+    assert trace.returncode == 0, trace.stderr
+    for step in ("1. kkanbu consult kkanbu-", "2. proposal", "3. card", "4. job", "5. results seed 0",
+                 "6. analysis round 3", "7. open question"):
+        assert step in trace.stdout, step
+
+    audit = json.loads(nodrift_cli("audit", "--lab", str(lab), "--json", "--outcome", "refused").stdout)
+    refused = {(r["role"], r["tool"], r["arm"]) for r in audit}
+    assert ("experiment-builder", "kkanbu_answer", "with-kkanbu") in refused
+    assert ("experiment-builder", "kkanbu_answer", "without-kkanbu") in refused
