@@ -26,13 +26,16 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from navlab.env import COLLISION, FALL, RUNNING, SUCCESS, NavEnv, to_body_frame
 from navlab.losses import gae, ppo_loss
 from navlab.nets import (OBS_DIM, NetworkSpec, clip_command, gaussian_entropy, gaussian_log_prob,
                          make_network, normalize, normalizer_identity, unit_to_command)
-from navlab.train.common import make_optimizer, pytree_dataclass
+from navlab.train.common import LoopConfig, Trainer, make_optimizer, make_pure_train, pytree_dataclass
 from navlab.train.errors import ConfigError
 
 KIND = "ppo"
+N_WAYPOINTS = 10  # planner waypoints the privileged critic reads (every 2nd of 20 path cells)
+WAYPOINT_SCALE_M = 5.0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -72,7 +75,32 @@ class PPOConfig:
     update_epochs: int = 8
     num_minibatches: int = 4
     normalize_advantages: bool = True
+    clip_value: bool = False
     rewards: PPORewardScales = PPORewardScales()
+    privileged: bool = False
+    total_steps: int = 500_000_000
+    updates_per_chunk: int = 10
+    checkpoint_every_chunks: int = 10
+    reward_scaling: float = 0.01
+    reset_pool: int | None = None
+    density: float = 0.04
+    stuck_speed: float = 0.1
+
+    @property
+    def steps_per_iteration(self) -> int:
+        """Environment steps per iteration (one rollout + one update): num_envs · unroll_length."""
+        return self.num_envs * self.unroll_length
+
+    @property
+    def iterations(self) -> int:
+        """Iterations of a full run: total_steps env steps rounded up to whole rollouts."""
+        return -(-self.total_steps // self.steps_per_iteration)
+
+    @property
+    def loop(self) -> LoopConfig:
+        """The host loop in iterations (``fit`` counts one rollout + update as one step)."""
+        return LoopConfig(total_steps=self.iterations, steps_per_chunk=min(self.updates_per_chunk, self.iterations),
+                          patience=1, checkpoint_every_chunks=self.checkpoint_every_chunks)
 
     def validate(self) -> "PPOConfig":
         """Raise :class:`ConfigError` on an out-of-range value; return self."""
@@ -91,11 +119,30 @@ class PPOConfig:
             raise ConfigError(f"discount {self.discount!r} and gae_lambda {self.gae_lambda!r} must be in [0, 1]")
         if self.critic_extra_dim < 0:
             raise ConfigError(f"critic_extra_dim {self.critic_extra_dim!r} must be ≥ 0")
+        if self.privileged and self.critic_extra_dim != 2 * N_WAYPOINTS:
+            raise ConfigError(f"the privileged critic reads {N_WAYPOINTS} planner waypoints, so critic_extra_dim "
+                              f"must be {2 * N_WAYPOINTS}, got {self.critic_extra_dim!r}")
+        if self.total_steps < 1 or self.updates_per_chunk < 1 or self.checkpoint_every_chunks < 1:
+            raise ConfigError(f"total_steps {self.total_steps!r}, updates_per_chunk {self.updates_per_chunk!r} and "
+                              f"checkpoint_every_chunks {self.checkpoint_every_chunks!r} must be ≥ 1")
+        if not self.reward_scaling > 0:
+            raise ConfigError(f"reward_scaling {self.reward_scaling!r} must be positive (0.01 keeps values O(10))")
+        if self.reset_pool is not None and not 1 <= self.reset_pool <= self.num_envs:
+            raise ConfigError(f"reset_pool {self.reset_pool!r} must be None or in [1, num_envs={self.num_envs}]")
+        if self.density != 0.04:
+            raise ConfigError(f"density {self.density!r}: PPO trains at the pinned density 0.04 only")
         return self
 
 
-def default_config() -> PPOConfig:
-    """The paper's PPO configuration (a fresh frozen object; derive with dataclasses.replace)."""
+def default_config(privileged: bool = False) -> PPOConfig:
+    """The paper's PPO configuration (a fresh frozen object; derive with dataclasses.replace).
+
+    ``privileged=True``: the ``ppo-privileged`` variant — the critic also reads the planner's
+    10 waypoints (20 values) and the waypoint-progress term is on (scale 50 per metre, ours).
+    """
+    if privileged:
+        return PPOConfig(privileged=True, critic_extra_dim=2 * N_WAYPOINTS,
+                         rewards=PPORewardScales(waypoint_progress=50.0))
     return PPOConfig()
 
 
@@ -164,14 +211,23 @@ class PPOLearner(NamedTuple):
 
 
 def make_policy_fn(spec: NetworkSpec = PPOConfig().policy) -> Callable[[Any, jax.Array], jax.Array]:
-    """Deterministic policy_fn(params, obs [B, 75]) -> command [B, 3] (the Gaussian's mean)."""
+    """Deterministic policy_fn(params, obs [..., 75]) -> command [..., 3] (the Gaussian's mean).
+
+    params: the saved-policy format of every trainer, {"net": actor params, "obs_norm": {...}}
+    (:func:`export_policy_params` of a PPO state's params).
+    """
     net = make_network(spec)
 
     def policy_fn(params, obs):
-        mean, _ = net.apply(params["policy"], normalize(params["obs_norm"], obs))
+        mean, _ = net.apply(params["net"], normalize(params["obs_norm"], obs))
         return clip_command(unit_to_command(mean))
 
     return policy_fn
+
+
+def export_policy_params(params: Any) -> dict:
+    """Learner params {"policy", "value", "obs_norm"} -> saved-policy params {"net", "obs_norm"}."""
+    return {"net": params["policy"], "obs_norm": params["obs_norm"]}
 
 
 def make_learner(config: PPOConfig) -> PPOLearner:
@@ -206,7 +262,7 @@ def make_learner(config: PPOConfig) -> PPOLearner:
         return ppo_loss(logp, mb["log_prob"], mb["advantage"], v, mb["value"], mb["target"], ent,
                         clip_eps=config.clip_eps, value_coef=config.value_coef,
                         entropy_coef=config.entropy_coef,
-                        normalize_advantages=config.normalize_advantages)
+                        normalize_advantages=config.normalize_advantages, clip_value=config.clip_value)
 
     def update(state: PPOState, rollout: Rollout, last_value: jax.Array, key: jax.Array):
         """GAE over the rollout, then update_epochs passes of num_minibatches clipped-PPO steps."""
@@ -239,5 +295,169 @@ def make_learner(config: PPOConfig) -> PPOLearner:
                             step=state.step + config.update_epochs * config.num_minibatches)
         return new, jax.tree_util.tree_map(jnp.mean, metrics)
 
+    exported = make_policy_fn(config.policy)
     return PPOLearner(config=config, init=init, act=act, value=value, update=update,
-                      policy_fn=make_policy_fn(config.policy))
+                      policy_fn=lambda params, obs: exported(export_policy_params(params), obs))
+
+
+# --------------------------------------------------------------------------- the online trainer
+
+
+@pytree_dataclass
+class PPOTrainState:
+    """Loop carry of the online trainer.
+
+    learner: :class:`PPOState`; env: the batched environment ``State`` [B] (episodes continue
+    across iterations and chunks); iteration: int32 [] rollouts done.
+    """
+
+    learner: PPOState
+    env: Any
+    iteration: jax.Array
+
+
+def _beam_angles(n_beams: int) -> jax.Array:
+    return 2.0 * jnp.pi * jnp.arange(n_beams, dtype=jnp.float32) / n_beams
+
+
+def time_to_collision(lidar_m: jax.Array, command: jax.Array, robot_radius: float,
+                      horizon_s: float = 10.0) -> jax.Array:
+    """Time [s] until the robot disc reaches the nearest LiDAR return at the commanded velocity.
+
+    lidar_m [..., 64] ranges in metres (beam i at 2πi/64); command [..., 3]. Per beam the closing
+    speed is vx cos θ_i + vy sin θ_i; beams not being approached count as ``horizon_s``. -> [...].
+    """
+    ang = _beam_angles(lidar_m.shape[-1])
+    closing = command[..., 0:1] * jnp.cos(ang) + command[..., 1:2] * jnp.sin(ang)
+    gap = jnp.maximum(lidar_m - robot_radius, 0.0)
+    ttc = jnp.where(closing > 1e-3, gap / jnp.maximum(closing, 1e-3), horizon_s)
+    return jnp.minimum(jnp.min(ttc, axis=-1), horizon_s)
+
+
+def transition_reward_terms(env: NavEnv, state: Any, nxt: Any, waypoints: jax.Array | None,
+                            config: PPOConfig) -> dict[str, jax.Array]:
+    """Scaled PPO reward terms of one batched transition state -> nxt (see :func:`reward_terms`).
+
+    state, nxt: env ``State`` [B]; waypoints: [B, 10, 2] body-frame planner waypoints of ``state``
+    (privileged variant) or None. The waypoint progress is the step's displacement projected on the
+    direction to the second waypoint (≈ 1 m down the planned path), in metres.
+    """
+    c = env.config
+    cmd, prev_cmd = nxt.cmd_hist[:, 0], state.cmd_hist[:, 0]
+    pose0 = jax.vmap(env.body.pose)(state.body)
+    pose1 = jax.vmap(env.body.pose)(nxt.body)
+    step_len = jnp.linalg.norm(pose1[:, :2] - pose0[:, :2], axis=-1)
+    lidar_m = nxt.obs[:, 2:2 + c.n_beams] * c.lidar_range
+    wp_progress = None
+    if waypoints is not None:
+        disp = jax.vmap(to_body_frame)(pose1[:, :2], pose0)  # [B, 2] in the old body frame
+        d = waypoints[:, 1]
+        wp_progress = jnp.sum(disp * d, -1) / jnp.maximum(jnp.linalg.norm(d, axis=-1), 1e-6)
+        wp_progress = jnp.where(jnp.linalg.norm(d, axis=-1) > 1e-6, wp_progress, 0.0)
+    return reward_terms(
+        reached=nxt.outcome == SUCCESS, goal_dist=state.goal_dist, next_goal_dist=nxt.goal_dist,
+        collided=nxt.outcome == COLLISION, fell=nxt.outcome == FALL, command=cmd, prev_command=prev_cmd,
+        time_to_collision=time_to_collision(lidar_m, cmd, c.robot_radius),
+        stuck=(step_len < config.stuck_speed * c.ctrl_dt) & ~nxt.done, waypoint_progress=wp_progress,
+        scales=config.rewards)
+
+
+def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None) -> Trainer:
+    """The online PPO :class:`Trainer`: ``train_chunk`` scans ``updates_per_chunk`` iterations.
+
+    One iteration: reset pool (``reset_pool`` fresh episodes, all ``num_envs`` by default, 1/16 of
+    them for the privileged env whose reset runs the planner) -> rollout ``lax.scan`` over
+    ``unroll_length`` steps of act + vmapped ``env.step``, finished environments continuing with a
+    pool episode -> :func:`PPOLearner.update`. Metrics per iteration: the learner's ("loss",
+    "policy_loss", ...), ``reward/<term>`` (mean scaled term per env step), ``reward/total``,
+    ``episodes`` (finished in the rollout), ``success`` / ``collision`` (fractions of those).
+    ``data`` is unused (online); ``env_config`` defaults to navlab's ``default_config()`` at the
+    training density 0.04 (its density must be 0.04).
+    """
+    from navlab.config import default_config as default_env_config
+    from navlab.env import make_env
+
+    config.validate()
+    env_config = env_config or default_env_config()
+    if env_config.density != config.density:
+        raise ConfigError(f"env density {env_config.density!r}: PPO trains at density {config.density} only")
+    env = make_env(env_config, privileged=config.privileged)
+    loop = config.loop.validate()
+    n_grad = config.iterations * config.update_epochs * config.num_minibatches
+    learner = make_learner(dataclasses.replace(config, total_updates=max(n_grad, 1)))
+    B, T = config.num_envs, config.unroll_length
+    pool_size = config.reset_pool or (max(1, B // 16) if config.privileged else B)
+    reset = jax.vmap(env.reset)
+
+    def critic_input(s) -> tuple[jax.Array, jax.Array | None]:
+        """critic obs [B, 75 (+20)] and the body-frame waypoints [B, 10, 2] (privileged only)."""
+        if not config.privileged:
+            return s.obs, None
+        pts = jax.vmap(lambda st: env.privileged_observation(st, 2 * N_WAYPOINTS)["waypoints"])(s)
+        wps = pts[:, 2::2]  # [B, 10, 2], every second path cell, ≈ 0.4 m apart
+        return jnp.concatenate([s.obs, wps.reshape(B, -1) / WAYPOINT_SCALE_M], -1), wps
+
+    def init(key: jax.Array) -> PPOTrainState:
+        k_learner, k_env = jax.random.split(key)
+        return PPOTrainState(learner=learner.init(k_learner), env=reset(jax.random.split(k_env, B)),
+                             iteration=jnp.zeros((), jnp.int32))
+
+    def merge(done, fresh, nxt):
+        def sel(f, n):
+            return jnp.where(done.reshape(done.shape + (1,) * (n.ndim - 1)), f, n)
+        return jax.tree_util.tree_map(sel, fresh, nxt)
+
+    def iteration(ts: PPOTrainState, key: jax.Array):
+        k_pool, k_pick, k_act, k_update = jax.random.split(key, 4)
+        del key
+        params = ts.learner.params
+        # 1. fresh episodes for the environments that finish during this rollout
+        pool = reset(jax.random.split(k_pool, pool_size))
+        picks = (jnp.broadcast_to(jnp.arange(B), (T, B)) if pool_size == B
+                 else jax.random.randint(k_pick, (T, B), 0, pool_size))
+
+        # 2. rollout: T steps of act + env.step on B environments, auto-reset from the pool
+        def env_step(s, xs):
+            k, pick = xs
+            critic_obs, wps = critic_input(s)
+            cmd, action, log_prob, value = learner.act(params, s.obs, critic_obs, k)
+            nxt = jax.vmap(env.step)(s, cmd)
+            terms = transition_reward_terms(env, s, nxt, wps, config)
+            reward = sum(terms.values())
+            fresh = jax.tree_util.tree_map(lambda x: x[pick], pool)
+            s_next = jax.lax.cond(jnp.any(nxt.done), lambda: merge(nxt.done, fresh, nxt), lambda: nxt)
+            step = Rollout(obs=s.obs, critic_obs=critic_obs, action=action, log_prob=log_prob, value=value,
+                           reward=reward * config.reward_scaling, done=nxt.done.astype(jnp.float32))
+            info = {f"reward/{k}": v for k, v in terms.items()}
+            info["reward/total"] = reward
+            info["outcome"] = nxt.outcome
+            return s_next, (step, info)
+
+        env_state, (rollout, info) = jax.lax.scan(env_step, ts.env, (jax.random.split(k_act, T), picks))
+        last_value = learner.value(params, critic_input(env_state)[0])
+        # 3. GAE + clipped PPO epochs
+        new_learner, metrics = learner.update(ts.learner, rollout, last_value, k_update)
+        outcome = info.pop("outcome")
+        finished = jnp.sum(outcome != RUNNING)
+        per = jnp.maximum(finished, 1)
+        metrics = {**metrics, **{k: jnp.mean(v) for k, v in info.items()},
+                   "episodes": finished.astype(jnp.float32),
+                   "success": jnp.sum(outcome == SUCCESS) / per, "collision": jnp.sum(outcome == COLLISION) / per}
+        return PPOTrainState(learner=new_learner, env=env_state, iteration=ts.iteration + 1), metrics
+
+    k_chunk = loop.steps_per_chunk
+
+    @jax.jit
+    def train_chunk(ts: PPOTrainState, key: jax.Array, _data: Any = None):
+        return jax.lax.scan(lambda s, i: iteration(s, jax.random.fold_in(key, i)), ts, jnp.arange(k_chunk))
+
+    return Trainer(kind="ppo-privileged" if config.privileged else KIND, config=config, network=config.policy,
+                   loop=loop, samples_per_step=config.steps_per_iteration, init=init, train_chunk=train_chunk,
+                   data=None, evaluate=None, eval_data=None,
+                   policy_params=lambda ts: export_policy_params(ts.learner.params),
+                   policy_fn=make_policy_fn(config.policy))
+
+
+def make_train(config: PPOConfig, env_config: Any = None) -> Callable[[jax.Array], tuple[PPOTrainState, dict]]:
+    """PureJaxRL-style ``train(key) -> (PPOTrainState, metrics {name: [chunks, K]})`` in one jit."""
+    return make_pure_train(make_trainer(config, env_config=env_config))
