@@ -424,8 +424,10 @@ def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None)
             nxt = jax.vmap(env.step)(s, cmd)
             terms = transition_reward_terms(env, s, nxt, wps, config)
             reward = sum(terms.values())
-            fresh = jax.tree_util.tree_map(lambda x: x[pick], pool)
-            s_next = jax.lax.cond(jnp.any(nxt.done), lambda: merge(nxt.done, fresh, nxt), lambda: nxt)
+            # the gather + select touch every env's planner field: only on steps where one finished
+            s_next = jax.lax.cond(jnp.any(nxt.done),
+                                  lambda: merge(nxt.done, jax.tree_util.tree_map(lambda x: x[pick], pool), nxt),
+                                  lambda: nxt)
             step = Rollout(obs=s.obs, critic_obs=critic_obs, action=action, log_prob=log_prob, value=value,
                            reward=reward * config.reward_scaling, done=nxt.done.astype(jnp.float32))
             info = {f"reward/{k}": v for k, v in terms.items()}

@@ -100,3 +100,134 @@ def test_dagger_pieces():
         dagger.aggregate(a, {"obs": np.zeros((1, 75))})
     with pytest.raises(ConfigError, match="beta0"):
         dagger.DAggerConfig(beta0=2.0).validate()
+
+
+# --------------------------------------------------------------------------- on the environment
+
+SMALL = dict(policy=NetworkSpec(hidden=(64, 64), head="gaussian"), value=NetworkSpec(hidden=(64, 64), head="scalar"))
+EVAL_EPISODES = 10  # per density, all six densities
+
+
+def random_policy(params, obs):
+    """Uniform random command in the box, keyed by the observation's bits (obs carries the history)."""
+    del params
+    seed = jax.lax.bitcast_convert_type(jnp.sum(obs * jnp.arange(1.0, 76.0)), jnp.uint32)
+    u = jax.random.uniform(jax.random.PRNGKey(seed), (3,), minval=-1.0, maxval=1.0)
+    from navlab.nets import unit_to_command
+    return unit_to_command(u)
+
+
+@pytest.fixture(scope="module")
+def random_baseline():
+    from navlab.evaluation import evaluate
+
+    return evaluate(random_policy, {}, episodes=EVAL_EPISODES)
+
+
+def test_reward_terms_sum_as_configured():
+    from navlab import make_env
+    from navlab.config import default_config as env_default
+
+    env = make_env(env_default().replace(max_trees=80))
+    B = 32
+    s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), B))
+    cmd = jax.random.uniform(jax.random.PRNGKey(4), (B, 3), minval=-1.0, maxval=1.0)
+    from navlab.nets import unit_to_command
+    step = jax.jit(jax.vmap(env.step))
+    for _ in range(20):  # a few steps so prev command, progress and smoothness are non-trivial
+        s = step(s, unit_to_command(cmd))
+    s = s.replace(done=jnp.zeros_like(s.done), outcome=jnp.zeros_like(s.outcome))
+    nxt = step(s, unit_to_command(-cmd))
+    # default scales: the five paper terms equal the environment's own reward (same RewardScales)
+    cfg = ppo.default_config()
+    terms = ppo.transition_reward_terms(env, s, nxt, None, cfg)
+    paper = sum(terms[k] for k in ("goal", "progress", "collision", "fall", "smoothness"))
+    np.testing.assert_allclose(np.asarray(paper), np.asarray(nxt.reward), rtol=1e-5, atol=1e-5)
+    for k in ("backward", "time_to_collision", "stuck", "waypoint_progress"):
+        assert float(jnp.max(jnp.abs(terms[k]))) == 0.0, k  # off by default
+    # custom scales: every term is its scale times the unscaled quantity the env logs
+    scales = ppo.PPORewardScales(goal=7.0, progress=3.0, collision=-2.0, fall=-5.0, smoothness=-0.5,
+                                 time_to_collision=-1.0, stuck=-4.0)
+    terms = ppo.transition_reward_terms(env, s, nxt, None, dataclasses.replace(cfg, rewards=scales))
+    for k, scale in (("goal", 7.0), ("progress", 3.0), ("collision", -2.0), ("fall", -5.0), ("smoothness", -0.5)):
+        np.testing.assert_allclose(np.asarray(terms[k]), scale * np.asarray(nxt.metrics[f"reward/{k}"]),
+                                   rtol=1e-5, atol=1e-6, err_msg=k)
+    ttc = ppo.time_to_collision(nxt.obs[:, 2:66] * 10.0, nxt.cmd_hist[:, 0], 0.3)
+    np.testing.assert_allclose(np.asarray(terms["time_to_collision"]), -np.exp(-np.asarray(ttc)), rtol=1e-5)
+    assert np.all(np.asarray(terms["stuck"]) <= 0) and np.all(np.isin(np.asarray(terms["stuck"]), [0.0, -4.0]))
+
+
+def test_time_to_collision_hand_case():
+    # one beam ahead at 2.3 m, robot radius 0.3, vx 1 m/s: (2.3 − 0.3) / 1 = 2 s; others far away
+    lidar = jnp.full((64,), 10.0).at[0].set(2.3)
+    assert float(ppo.time_to_collision(lidar, jnp.array([1.0, 0.0, 0.0]), 0.3)) == pytest.approx(2.0, rel=1e-5)
+    assert float(ppo.time_to_collision(lidar, jnp.array([0.0, 0.0, 1.0]), 0.3)) == 10.0  # not moving
+
+
+@pytest.mark.slow
+def test_rollout_autoresets_and_metrics_sum():
+    cfg = dataclasses.replace(ppo.default_config(), **SMALL, num_envs=16, unroll_length=25, num_minibatches=4,
+                              update_epochs=2, total_steps=16 * 25 * 4, updates_per_chunk=4)
+    trainer = ppo.make_trainer(cfg)
+    assert trainer.loop.total_steps == 4 and trainer.samples_per_step == 400
+    state = trainer.init(jax.random.PRNGKey(0))
+    state, m = trainer.train_chunk(state, jax.random.PRNGKey(1), None)
+    assert int(state.iteration) == 4 and not bool(jnp.any(state.env.done))  # finished envs restarted
+    terms = sum(np.asarray(m[f"reward/{k}"]) for k in ppo.reward_terms(
+        reached=jnp.zeros(1), goal_dist=jnp.zeros(1), next_goal_dist=jnp.zeros(1), collided=jnp.zeros(1),
+        fell=jnp.zeros(1), command=jnp.zeros((1, 3)), prev_command=jnp.zeros((1, 3))))
+    np.testing.assert_allclose(terms, np.asarray(m["reward/total"]), rtol=1e-4, atol=1e-5)
+    assert all(np.all(np.isfinite(np.asarray(v))) for v in m.values())
+    params = trainer.policy_params(state)
+    assert set(params) == {"net", "obs_norm"}
+    assert trainer.policy_fn(params, jnp.zeros(75)).shape == (3,)
+
+
+def _train_and_eval(privileged: bool, total_steps: int, capsys, random_baseline):
+    from navlab.evaluation import evaluate
+    from navlab.train.common import fit
+
+    cfg = dataclasses.replace(ppo.default_config(privileged=privileged), **SMALL, num_envs=64,
+                              total_steps=total_steps, updates_per_chunk=25)
+    trainer = ppo.make_trainer(cfg)
+    res = fit(trainer, jax.random.PRNGKey(0))
+    ev = evaluate(trainer.policy_fn, res.params, episodes=EVAL_EPISODES)
+    rb = random_baseline
+    with capsys.disabled():
+        print(f"\n[{trainer.kind}] {res.steps * cfg.steps_per_iteration} env steps in {res.wall_s:.0f} s: composite "
+              f"{ev.composite:.1f} (random {rb.composite:.1f}), success@0.04 {ev.per_density[0.04]['success']:.2f} "
+              f"(random {rb.per_density[0.04]['success']:.2f})")
+    assert ev.composite > rb.composite + 20.0
+    assert ev.per_density[0.04]["success"] > rb.per_density[0.04]["success"] + 0.3
+    return res
+
+
+@pytest.mark.slow
+def test_ppo_learns_to_navigate(capsys, random_baseline):
+    _train_and_eval(False, 400_000, capsys, random_baseline)
+
+
+@pytest.mark.slow
+def test_ppo_privileged_learns_to_navigate(capsys, random_baseline):
+    _train_and_eval(True, 240_000, capsys, random_baseline)
+
+
+@pytest.mark.slow
+def test_ppo_resume_is_bit_identical(tmp_path):
+    from navlab.train.common import fit
+
+    cfg = dataclasses.replace(ppo.default_config(), **SMALL, num_envs=8, unroll_length=10, num_minibatches=2,
+                              update_epochs=1, total_steps=8 * 10 * 6, updates_per_chunk=2, checkpoint_every_chunks=1)
+    trainer = ppo.make_trainer(cfg)
+    full = fit(trainer, jax.random.PRNGKey(5))
+    fit(trainer, jax.random.PRNGKey(5), checkpoint_dir=tmp_path, max_chunks=1)
+    resumed = fit(trainer, jax.random.PRNGKey(5), checkpoint_dir=tmp_path, resume=True)
+    for a, b in zip(jax.tree_util.tree_leaves(full.params), jax.tree_util.tree_leaves(resumed.params)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+
+
+def test_privileged_config_checks():
+    with pytest.raises(ConfigError, match="critic_extra_dim"):
+        ppo.make_trainer(dataclasses.replace(ppo.default_config(privileged=True), critic_extra_dim=0))
+    with pytest.raises(ConfigError, match="density"):
+        ppo.make_trainer(dataclasses.replace(ppo.default_config(), density=0.08))
