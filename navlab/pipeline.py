@@ -8,7 +8,9 @@ Paradigms map to trainer modules; a workspace's ``trainer`` table overrides the 
 defaults by field name (``steps``, ``steps_per_chunk`` and ``patience`` set its loop), and its
 ``network`` sets the policy network's hidden sizes, encoder and head. IQL keeps the paper's own
 networks (actor 2 x 256, critics 3 x 256) and learns from the appendix-B reward, computed from the
-dataset's goal distances and the expert's waypoints.
+dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
+``ppo-privileged``) need no dataset: their ``trainer`` keys are PPOConfig fields (``total_steps``
+counts environment steps, ``num_envs``), ``network`` sets the actor and ``reward`` the term scales.
 """
 
 from __future__ import annotations
@@ -24,7 +26,9 @@ import numpy as np
 
 from navlab.workspace import ExperimentConfig
 
-TRAINERS = {"pil-control": "navlab.train.bc", "pil-trajectory": "navlab.train.trajectory", "iql": "navlab.train.iql"}
+TRAINERS = {"pil-control": "navlab.train.bc", "pil-trajectory": "navlab.train.trajectory", "iql": "navlab.train.iql",
+            "ppo": "navlab.train.ppo", "ppo-privileged": "navlab.train.ppo"}
+ONLINE = ("ppo", "ppo-privileged")
 LOOP_KEYS = {"steps": "total_steps", "steps_per_chunk": "steps_per_chunk", "patience": "patience"}
 GOAL_DIST_M = 30.0 * math.sqrt(2.0)
 
@@ -38,13 +42,45 @@ class PipelineError(Exception):
 
 def trainer_module(paradigm: str):
     if paradigm not in TRAINERS:
-        raise PipelineError(f"paradigm {paradigm!r} has no offline trainer here; offline paradigms: "
-                            f"{', '.join(TRAINERS)}")
+        raise PipelineError(f"paradigm {paradigm!r} has no trainer here; paradigms: {', '.join(TRAINERS)}")
     return importlib.import_module(TRAINERS[paradigm])
+
+
+def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm: str, extra_valid: list[str]):
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise PipelineError(f"trainer keys {unknown} are not fields of the {paradigm} trainer; valid: "
+                            f"{sorted(fields - {'loop', 'network', 'networks', 'policy', 'value', 'rewards'}) + extra_valid}")
+    for key, value in overrides.items():
+        current = getattr(cfg, key)
+        changes[key] = tuple(value) if isinstance(current, tuple) else type(current)(value) \
+            if isinstance(current, (int, float)) and not isinstance(current, bool) else value
+    return dataclasses.replace(cfg, **changes)
+
+
+def online_trainer_config(exp: ExperimentConfig):
+    """PPO's config for a workspace: ``trainer`` keys are PPOConfig fields (``total_steps`` in env
+    steps, ``num_envs``, ...); ``network`` sets the actor's hidden sizes and encoder (the critic keeps
+    its own); ``reward`` sets reward-term scales by name."""
+    from navlab.train import ppo
+
+    cfg = ppo.default_config(privileged=exp.paradigm == "ppo-privileged")
+    changes: dict[str, Any] = {"policy": dataclasses.replace(cfg.policy, hidden=tuple(exp.network.hidden),
+                                                             encoder=exp.network.encoder)}
+    if exp.reward:
+        valid = {f.name for f in dataclasses.fields(cfg.rewards)}
+        bad = sorted(set(exp.reward) - valid)
+        if bad:
+            raise PipelineError(f"reward terms {bad} are unknown; PPO's terms: {sorted(valid)}")
+        changes["rewards"] = dataclasses.replace(cfg.rewards, **{k: float(v) for k, v in exp.reward.items()})
+    return _override(cfg, dict(exp.trainer), changes, exp.paradigm, []).validate()
 
 
 def trainer_config(exp: ExperimentConfig):
     """The paradigm's default config with the workspace's overrides applied (unknown keys refused)."""
+    if exp.paradigm in ONLINE:
+        return online_trainer_config(exp)
     module = trainer_module(exp.paradigm)
     cfg = module.default_config()
     overrides = dict(exp.trainer)
@@ -60,19 +96,12 @@ def trainer_config(exp: ExperimentConfig):
                                                  encoder=exp.network.encoder,
                                                  head=cfg.network.head if exp.paradigm == "pil-trajectory"
                                                  else exp.network.head)
-    fields = {f.name for f in dataclasses.fields(cfg)}
-    unknown = sorted(set(overrides) - fields)
-    if unknown:
-        raise PipelineError(f"trainer keys {unknown} are not fields of the {exp.paradigm} trainer; valid: "
-                            f"{sorted(fields - {'loop', 'network', 'networks'}) + sorted(LOOP_KEYS)}")
-    for key, value in overrides.items():
-        current = getattr(cfg, key)
-        changes[key] = tuple(value) if isinstance(current, tuple) else type(current)(value) \
-            if isinstance(current, (int, float)) and not isinstance(current, bool) else value
-    return dataclasses.replace(cfg, **changes)
+    return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS))
 
 
 def policy_spec(exp: ExperimentConfig, cfg):
+    if exp.paradigm in ONLINE:
+        return cfg.policy
     return cfg.networks.actor if exp.paradigm == "iql" else cfg.network
 
 
@@ -83,6 +112,8 @@ def make_policy(exp: ExperimentConfig, cfg):
         policy = module.make_policy_fn(cfg.network, cfg.pure_pursuit)
     elif exp.paradigm == "iql":
         policy = module.make_policy_fn(cfg.networks.actor)
+    elif exp.paradigm in ONLINE:
+        policy = module.make_policy_fn(cfg.policy)
     else:
         policy = module.make_policy_fn(cfg.network, cfg.categorical_mode)
     if exp.filters:
@@ -91,6 +122,15 @@ def make_policy(exp: ExperimentConfig, cfg):
         for spec in exp.filters:
             policy = load_filter(spec.name, spec.params or None).wrap(policy)
     return policy
+
+
+def online_env_config(exp: ExperimentConfig):
+    """The training environment of an online paradigm: navlab's default at density 0.04, the card's
+    body and its ``env`` overrides."""
+    from navlab.config import default_config
+
+    env = default_config().replace(body=exp.body)
+    return env.replace(**exp.env) if exp.env else env
 
 
 def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
@@ -150,9 +190,12 @@ def train(ctx) -> dict:
     if ctx.spec.get("workspace"):
         components.load_plugins(Path(ctx.spec["workspace"]), ctx.spec.get("card_id") or "workspace")
     cfg = trainer_config(exp)
-    data_dir = _job_result(ctx, ctx.spec["data_job"])["dataset_dir"]
-    data = offline_data(exp, load_dataset(data_dir))
-    trainer = trainer_module(exp.paradigm).make_trainer(cfg, data)
+    if exp.paradigm in ONLINE:  # no dataset: the trainer rolls out the environment itself
+        trainer = trainer_module(exp.paradigm).make_trainer(cfg, env_config=online_env_config(exp))
+    else:
+        data_dir = _job_result(ctx, ctx.spec["data_job"])["dataset_dir"]
+        data = offline_data(exp, load_dataset(data_dir))
+        trainer = trainer_module(exp.paradigm).make_trainer(cfg, data)
 
     def progress(report) -> bool:
         ctx.progress(report.step / report.total_steps,

@@ -231,3 +231,32 @@ def test_privileged_config_checks():
         ppo.make_trainer(dataclasses.replace(ppo.default_config(privileged=True), critic_extra_dim=0))
     with pytest.raises(ConfigError, match="density"):
         ppo.make_trainer(dataclasses.replace(ppo.default_config(), density=0.08))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("paradigm", ["ppo", "ppo-privileged"])
+def test_pipeline_trains_and_loads_online_paradigms(tmp_path, paradigm):
+    import logging
+    from types import SimpleNamespace
+
+    from navlab import pipeline
+    from navlab.anchors import anchor_config
+    from navlab.workspace import ExperimentConfig
+
+    small = pipeline.trainer_config(anchor_config(paradigm, "small"))
+    assert (small.total_steps, small.num_envs, small.privileged) == (400_000, 64, paradigm == "ppo-privileged")
+    exp = ExperimentConfig(stream=paradigm, paradigm=paradigm, network={"hidden": [32, 32]},
+                           reward={"stuck": -0.5},
+                           trainer={"total_steps": 8 * 10 * 2, "num_envs": 8, "unroll_length": 10,
+                                    "num_minibatches": 2, "update_epochs": 1, "updates_per_chunk": 2})
+    cfg = pipeline.trainer_config(exp)
+    assert cfg.policy.hidden == (32, 32) and cfg.policy.head == "gaussian" and cfg.rewards.stuck == -0.5
+    with pytest.raises(pipeline.PipelineError, match="not fields"):
+        pipeline.trainer_config(exp.model_copy(update={"trainer": {"steps": 5}}))
+    ctx = SimpleNamespace(spec={"config": exp.model_dump(mode="json"), "seed": 0, "data_job": None},
+                          run_dir=tmp_path, progress=lambda *a, **k: None, artefact=lambda *a, **k: None,
+                          log=logging.getLogger("test"))
+    out = pipeline.train(ctx)
+    assert out["steps"] == 2 and out["stop_reason"] == "completed"
+    policy_fn, params, digest = pipeline.load_policy(exp, out["checkpoint"])
+    assert digest == out["checkpoint_hash"] and policy_fn(params, jnp.zeros(75)).shape == (3,)
