@@ -1,21 +1,27 @@
-"""PPO's environment-independent core: actor-critic, acting, reward terms, the update on a rollout.
+"""PPO on the navigation environment: actor-critic, reward terms, the update, the online trainer.
 
-The environment (issue 5) is not part of this module; what is here is everything PPO needs that
-does not touch it, so the online trainer is a thin ``train_chunk`` that alternates
+:func:`make_trainer` returns a ``Trainer`` whose jitted ``train_chunk`` scans
+``updates_per_chunk`` iterations, each
 
-    rollout: lax.scan over ``unroll_length`` steps of ``act`` + ``env.step`` on ``num_envs``
-             vmapped environments -> :class:`Rollout` [T, B]
-    update:  :func:`PPOLearner.update` (GAE, then ``update_epochs`` × ``num_minibatches`` clipped
-             PPO steps) -> new state, metrics
+    reset pool: ``reset_pool`` fresh episodes (all B by default; B/16 for the privileged env,
+                whose reset runs the planner) that finished environments continue with;
+    rollout:    lax.scan over ``unroll_length`` steps of ``act`` + vmapped ``env.step`` on
+                ``num_envs`` environments -> :class:`Rollout` [T, B] (reward = Σ named terms ×
+                scales, times ``reward_scaling`` for the learner; timeouts are treated as terminal);
+    update:     :func:`PPOLearner.update` (GAE, then ``update_epochs`` × ``num_minibatches``
+                clipped PPO steps) -> new state, metrics
 
-and plugs into :func:`navlab.train.common.fit` as a ``Trainer`` (``samples_per_step`` = T · B).
+and plugs into :func:`navlab.train.common.fit` (one fit "step" = one iteration, ``samples_per_step``
+= T · B env steps; ``total_steps`` counts env steps). Saved policy params: {"net", "obs_norm"}.
 
 Policy: MLP (512, 256, 128) Swish, Gaussian in the unit command box (tanh mean, state-independent
 log-std); the sampled unit action is clipped to [-1, 1] and rescaled to the command ranges.
-Value: MLP (512, 256, 128). Privileged critic: ``critic_extra_dim`` > 0 feeds extra inputs (e.g.
-the planner's 10 waypoints, 20 values) to the value network only.
+Value: MLP (512, 256, 128). Privileged critic (``default_config(privileged=True)``): the value
+network also reads the planner's 10 body-frame waypoints (20 values / 5 m) and the
+waypoint-progress term (displacement along the planned path, m) is on.
 Defaults: paper appendix B (lr 3e-4, ε 0.15, entropy 0.003, γ 0.997, λ 0.97, 512 envs, unroll 25,
-8 updates per batch).
+8 updates per batch). Ours: reward_scaling 0.01 (values O(10) so one global-norm clip serves both
+networks), no value clipping, waypoint-progress scale 50, stuck = moved < 0.1 m/s · dt.
 """
 
 from __future__ import annotations
