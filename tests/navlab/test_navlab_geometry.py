@@ -12,7 +12,8 @@ CFG = default_config()
 
 def trees_of(*xy, m=8):
     t = np.full((m, 2), forest.FAR, np.float32)
-    t[: len(xy)] = xy
+    if xy:
+        t[: len(xy)] = xy
     return jnp.asarray(t)
 
 
