@@ -42,38 +42,133 @@ def _sha256(path: Path) -> str:
     return h.hexdigest()
 
 
-def _make_rollout(env, act, segment: int):
-    def seg(s):
-        def body(s, _):
+class _Rollout:
+    """Fixed-shape batched expert rollout with per-environment auto-reset from a pool.
+
+    ``batch`` envs step together. A pool of ``2 * refill`` fresh episodes (forest, start, goal,
+    planner field and the reset State, valid entries first) lives on the device; when an env's
+    episode ends it takes the next pool entry in place (at most ``per_step`` envs per step, the
+    others wait one step) and the episode gets the next uid. Fresh planner fields are computed only
+    for pool refills (``refill`` episodes at a time, when fewer than ``refill`` are left), never for
+    running envs. Episodes with uid >= ``stop_uid`` are not started (the host lowers it once the
+    episodes before it already hold enough transitions).
+    """
+
+    def __init__(self, env, act, batch: int, segment: int, refill: int, per_step: int):
+        self.env, self.batch, self.segment, self.refill = env, batch, segment, refill
+        self.per_step = per_step
+        self._fresh = jax.jit(self._fresh_impl)
+        self._merge = jax.jit(self._merge_impl)
+        self._segment = jax.jit(lambda c, pool, stop: self._segment_impl(act, c, pool, stop))
+
+    def _fresh_impl(self, key):
+        """key -> (State [R] with valid entries first, n_valid [], valid [R])."""
+        s = jax.vmap(self.env.reset)(jax.random.split(key, self.refill))
+        valid = s.episode.valid
+        order = jnp.argsort(~valid, stable=True)
+        return jax.tree_util.tree_map(lambda x: x[order], s), jnp.sum(valid).astype(jnp.int32), valid
+
+    def _merge_impl(self, pool, ptr, n_avail, fresh, n_fresh):
+        """Keep pool[ptr:n_avail] then fresh[:n_fresh] (capacity 2R; the caller refills only when
+        fewer than R are left, so nothing is cut)."""
+        cap = 2 * self.refill
+        left = n_avail - ptr
+        i = jnp.arange(cap)
+        idx = jnp.where(i < left, ptr + i, cap + i - left)
+        both = jax.tree_util.tree_map(lambda a, b: jnp.concatenate([a, b])[jnp.clip(idx, 0, cap + self.refill - 1)],
+                                      pool, fresh)
+        return both, jnp.minimum(left + n_fresh, cap).astype(jnp.int32)
+
+    def _segment_impl(self, act, carry, pool, stop_uid):
+        env, k = self.env, self.per_step
+        s, uid, ptr, n_avail, next_uid = carry
+        s = s.replace(done=s.done | (uid >= stop_uid))  # episodes no longer needed stop here
+
+        def body(c, _):
+            s, uid, ptr, next_uid = c
             a = jax.vmap(act)(s)
             n = jax.vmap(env.step_frozen)(s, a)
             rec = {"obs": s.obs, "action": a, "next_obs": n.obs, "done": n.done, "alive": ~s.done,
                    "reward": n.reward, "terms": jnp.stack([n.metrics[f"reward/{k}"] for k in REWARD_TERMS], -1),
-                   "pose": jax.vmap(env.body.pose)(s.body), "t": s.t}
-            return n, rec
-        return jax.lax.scan(body, s, None, length=segment)
-    return jax.jit(seg)
+                   "pose": jax.vmap(env.body.pose)(s.body), "t": s.t, "uid": uid, "outcome": n.outcome}
+            # auto-reset: finished envs take the next pool entries, in env order, at most k per step
+            rank = jnp.cumsum(n.done.astype(jnp.int32)) - 1
+            ok = n.done & (rank < k) & (ptr + rank < n_avail) & (next_uid + rank < stop_uid)
+            cnt = jnp.sum(ok).astype(jnp.int32)
+            env_idx = jnp.nonzero(ok, size=k, fill_value=self.batch)[0]
+            pool_idx = jnp.clip(ptr + jnp.arange(k), 0, 2 * self.refill - 1)
+            n = jax.tree_util.tree_map(lambda x, p: x.at[env_idx].set(p[pool_idx], mode="drop"), n, pool)
+            uid = uid.at[env_idx].set(next_uid + jnp.arange(k, dtype=jnp.int32), mode="drop")
+            return (n, uid, ptr + cnt, next_uid + cnt), rec
+
+        (s, uid, ptr, next_uid), rec = jax.lax.scan(body, (s, uid, ptr, next_uid), None, length=self.segment)
+        return (s, uid, ptr, n_avail, next_uid), rec
 
 
-def _future_waypoints(pose: np.ndarray, alive: np.ndarray, steps_per_wp: int) -> np.ndarray:
-    """pose [T, B, 3], alive [T, B] -> [T, B, 10, 2] future positions in the body frame."""
+def _waypoints(pose: np.ndarray, steps_per_wp: int) -> np.ndarray:
+    """pose [T, 3] of ONE episode -> [T, 10, 2]: positions at +steps_per_wp * (1..10) steps in the
+    robot frame at each step, repeating the episode's final position after it ends."""
     T = pose.shape[0]
-    last = np.maximum(alive.sum(0) - 1, 0)  # [B] last alive index
-    idx = np.arange(T)[:, None, None] + steps_per_wp * np.arange(1, WAYPOINTS + 1)[None, None, :]
-    idx = np.minimum(idx, last[None, :, None])  # [T, B, 10]
-    b = np.arange(pose.shape[1])[None, :, None]
-    fut = pose[idx, b, :2]  # [T, B, 10, 2]
-    d = fut - pose[:, :, None, :2]
-    c, s = np.cos(pose[:, :, None, 2]), np.sin(pose[:, :, None, 2])
+    idx = np.minimum(np.arange(T)[:, None] + steps_per_wp * np.arange(1, WAYPOINTS + 1)[None, :], T - 1)
+    d = pose[idx, :2] - pose[:, None, :2]
+    c, s = np.cos(pose[:, None, 2]), np.sin(pose[:, None, 2])
     return np.stack([c * d[..., 0] + s * d[..., 1], -s * d[..., 0] + c * d[..., 1]], -1).astype(np.float32)
 
 
+class _ChunkWriter:
+    """Episode blocks in, ``chunk_size``-row .npz chunks out (an episode may span two chunks; each
+    chunk carries the privileged trees of every episode it holds rows of)."""
+
+    def __init__(self, out: Path, chunk_size: int):
+        self.out, self.chunk_size = out, chunk_size
+        self.blocks: list[dict] = []
+        self.n_buf = 0
+        self.chunks: list[dict] = []
+
+    def add(self, rows: dict, trees: np.ndarray, mask: np.ndarray) -> None:
+        self.blocks.append({"rows": rows, "trees": trees, "mask": mask})
+        self.n_buf += len(rows["t"])
+        while self.n_buf >= self.chunk_size:
+            self._write(self.chunk_size)
+
+    def close(self) -> None:
+        if self.n_buf:
+            self._write(self.n_buf)
+
+    def _write(self, take: int) -> None:
+        parts, trees, masks, got = [], [], [], 0
+        while got < take:
+            blk = self.blocks[0]
+            n = len(blk["rows"]["t"])
+            use = min(n, take - got)
+            parts.append({k: v[:use] for k, v in blk["rows"].items()})
+            trees.append(blk["trees"]); masks.append(blk["mask"])
+            if use == n:
+                self.blocks.pop(0)
+            else:
+                blk["rows"] = {k: v[use:] for k, v in blk["rows"].items()}
+            got += use
+        part = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
+        name = f"chunk_{len(self.chunks):05d}.npz"
+        p = self.out / name
+        np.savez(p, trees=np.stack(trees), tree_mask=np.stack(masks), episode0=np.int64(part["episode"][0]), **part)
+        self.chunks.append({"file": name, "n": int(take), "bytes": p.stat().st_size, "sha256": _sha256(p)})
+        self.n_buf -= take
+
+
 def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density: float = 0.04,
-                            batch: int = 1024, chunk_size: int = 1_000_000, seed: int = 0,
+                            batch: int = 256, chunk_size: int = 1_000_000, seed: int = 0,
                             env_config: EnvConfig | None = None,
-                            expert_config: ExpertConfig | None = None, segment: int = 250) -> dict:
-    """Roll out the expert in batches of ``batch`` whole episodes until ``n_transitions`` are
-    collected; write chunks and ``manifest.json`` into ``out_dir``; return the manifest."""
+                            expert_config: ExpertConfig | None = None, segment: int = 100,
+                            refill: int | None = None) -> dict:
+    """Roll out the expert in ``batch`` auto-resetting envs until ``n_transitions`` are collected;
+    write chunks and ``manifest.json`` into ``out_dir``; return the manifest.
+
+    Episodes are numbered in the order they start (pool order: the JAX sampler's valid episodes,
+    invalid ones dropped and counted) and written whole, in that order, truncated at exactly
+    ``n_transitions`` rows: the dataset is the first episodes of one i.i.d. stream, with no bias
+    towards short episodes. Device work is ``segment``-step scans of fixed shape [batch];
+    ``refill`` (default max(batch // 4, 16)) fresh planner fields are computed at a time."""
     if isinstance(n_transitions, bool) or not isinstance(n_transitions, (int, np.integer)) or n_transitions <= 0:
         raise EpisodesError(f"n_transitions {n_transitions!r} must be a positive integer (paper: 8_650_000)")
     density = validate_density(density)
@@ -83,84 +178,108 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     act = make_expert(env, ecfg)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
-    reset = jax.jit(jax.vmap(env.reset))
-    seg = _make_rollout(env, act, segment)
+    refill = int(refill or max(batch // 4, 16))
+    ro = _Rollout(env, act, batch, segment, refill, per_step=max(4, batch // 64))
+    steps_per_wp = int(round(WAYPOINT_DT / cfg.ctrl_dt))
     t0 = time.time()
     key = jax.random.PRNGKey(seed)
-    buf: dict[str, list] = {}
-    n_buf, chunks, total, n_episodes, dropped = 0, [], 0, 0, 0
+    host_eps: list[dict] = []  # per uid (valid episode, pool order): trees, mask
+    dropped = 0
+
+    def fresh():
+        nonlocal key, dropped
+        key, k = jax.random.split(key)
+        f, nv, valid = ro._fresh(k)
+        nv = int(nv)
+        dropped += refill - nv
+        tr, mk, gl = jax.device_get((f.episode.forest.trees[:nv], f.episode.forest.mask[:nv], f.episode.goal[:nv]))
+        host_eps.extend({"trees": tr[i], "mask": mk[i], "goal": gl[i]} for i in range(nv))
+        return f, nv
+
+    # the first ``batch`` valid episodes start the envs (uids 0..batch-1), the next ones fill the pool
+    cap = 2 * refill
+    got, n_got = [], 0
+    while n_got < batch + refill:  # stops below batch + cap, so nothing generated is dropped
+        g, ng = fresh()
+        got.append(jax.tree_util.tree_map(lambda x: x[:ng], g))
+        n_got += ng
+    stack = jax.tree_util.tree_map(lambda *xs: jnp.concatenate(xs), *got)
+    s0 = jax.tree_util.tree_map(lambda x: x[:batch], stack)
+    n_avail = n_got - batch
+    pool = jax.tree_util.tree_map(
+        lambda x: jnp.concatenate([x[batch:], jnp.repeat(x[:1], cap - n_avail, 0)]), stack)
+    carry = (s0, jnp.arange(batch, dtype=jnp.int32), jnp.int32(0), jnp.int32(n_avail), jnp.int32(batch))
+    writer = _ChunkWriter(out, chunk_size)
+    open_rows: dict[int, list] = {}
+    done_eps: dict[int, dict] = {}
+    progress = np.zeros(0, np.int64)  # rows seen per uid (lower bound of its length until it ends)
+    next_emit, total, n_episodes = 0, 0, 0
     outcomes = np.zeros(6, np.int64)
-
-    def flush(final: bool):
-        nonlocal buf, n_buf
-        while n_buf >= chunk_size or (final and n_buf > 0):
-            cat = {k: np.concatenate(v) for k, v in buf.items() if k not in ("trees", "tree_mask", "episode_ids")}
-            take = min(chunk_size, n_buf)
-            part = {k: v[:take] for k, v in cat.items()}
-            rest = {k: v[take:] for k, v in cat.items()}
-            trees = np.concatenate(buf["trees"]); mask = np.concatenate(buf["tree_mask"])
-            ep0 = int(part["episode"][0]); ep1 = int(part["episode"][-1])
-            e_ids = np.concatenate(buf["episode_ids"])
-            sel = (e_ids >= ep0) & (e_ids <= ep1)
-            name = f"chunk_{len(chunks):05d}.npz"
-            np.savez(out / name, trees=trees[sel], tree_mask=mask[sel], episode0=np.int64(ep0),
-                     **{k: v for k, v in part.items()})
-            p = out / name
-            chunks.append({"file": name, "n": int(take), "bytes": p.stat().st_size, "sha256": _sha256(p)})
-            keep = e_ids >= (int(rest["episode"][0]) if take < n_buf else ep1 + 1)
-            buf = {k: [v] for k, v in rest.items()}
-            buf.update(trees=[trees[keep]], tree_mask=[mask[keep]], episode_ids=[e_ids[keep]])
-            n_buf -= take
-
+    stop_uid = np.iinfo(np.int32).max
+    keys = ("obs", "action", "next_obs", "done", "reward", "terms", "pose", "t", "outcome")
     while total < n_transitions:
-        key, k_round = jax.random.split(key)
-        s = reset(jax.random.split(k_round, batch))
-        valid = np.asarray(s.episode.valid)
-        recs = []
-        for _ in range(0, cfg.episode_steps, segment):
-            s, rec = seg(s)
-            recs.append(jax.device_get(rec))
-            if bool(jnp.all(s.done)):
-                break
-        r = {k: np.concatenate([x[k] for x in recs]) for k in recs[0]}  # [T, B, ...]
-        alive = r["alive"] & valid[None, :]
-        wps = _future_waypoints(r["pose"], r["alive"], int(round(WAYPOINT_DT / cfg.ctrl_dt)))
-        ep_ids = n_episodes + np.cumsum(valid) - 1
-        tb = np.nonzero(alive.T)  # (b, t) in episode-major order
-        sel = (tb[1], tb[0])
-        goal = np.asarray(s.episode.goal)
-        rows = {"obs": r["obs"][sel], "action": r["action"][sel], "next_obs": r["next_obs"][sel],
-                "done": r["done"][sel], "reward": r["reward"][sel], "reward_terms": r["terms"][sel],
-                "waypoints": wps[sel], "pose": r["pose"][sel], "goal": goal[tb[0]],
-                "episode": ep_ids[tb[0]].astype(np.int64), "t": r["t"][sel]}
-        for k, v in rows.items():
-            buf.setdefault(k, []).append(v)
-        vb = np.flatnonzero(valid)
-        buf.setdefault("trees", []).append(np.asarray(s.episode.forest.trees)[vb])
-        buf.setdefault("tree_mask", []).append(np.asarray(s.episode.forest.mask)[vb])
-        buf.setdefault("episode_ids", []).append(ep_ids[vb].astype(np.int64))
-        outcomes += np.bincount(np.asarray(s.outcome)[vb], minlength=6)
-        dropped += int(batch - valid.sum())
-        n_episodes += int(valid.sum())
-        n_new = int(alive.sum())
-        total += n_new
-        n_buf += n_new
+        carry, rec = ro._segment(carry, pool, jnp.int32(min(stop_uid, np.iinfo(np.int32).max)))
+        r = jax.device_get(rec)
+        # env-major, time-ascending rows of live envs, grouped into runs of one episode
+        alive = r["alive"].T
+        flat = {k: np.swapaxes(r[k], 0, 1)[alive] for k in keys + ("uid",)}
+        uid = flat["uid"]
+        if len(uid):
+            cut = np.flatnonzero(np.diff(uid)) + 1
+            bounds = np.concatenate([[0], cut, [len(uid)]])
+            top = int(uid.max()) + 1
+            if top > len(progress):
+                progress = np.concatenate([progress, np.zeros(top - len(progress), np.int64)])
+            np.add.at(progress, uid, 1)
+            for a, b in zip(bounds[:-1], bounds[1:]):
+                u = int(uid[a])
+                piece = {k: flat[k][a:b] for k in keys}
+                if u < stop_uid:
+                    open_rows.setdefault(u, []).append(piece)
+                if piece["done"][-1]:
+                    ps = open_rows.pop(u, None)
+                    if ps is not None:
+                        done_eps[u] = {k: np.concatenate([p[k] for p in ps]) for k in keys}
+        # emit finished episodes in uid order
+        while next_emit in done_eps and total < n_transitions:
+            e = done_eps.pop(next_emit)
+            take = min(len(e["t"]), n_transitions - total)
+            wps = _waypoints(e["pose"], steps_per_wp)
+            rows = {"obs": e["obs"], "action": e["action"], "next_obs": e["next_obs"], "done": e["done"],
+                    "reward": e["reward"], "reward_terms": e["terms"], "waypoints": wps, "pose": e["pose"],
+                    "goal": np.repeat(host_eps[next_emit]["goal"][None], len(e["t"]), 0),
+                    "episode": np.full(len(e["t"]), next_emit, np.int64), "t": e["t"]}
+            rows = {k: v[:take] for k, v in rows.items()}
+            writer.add(rows, host_eps[next_emit]["trees"], host_eps[next_emit]["mask"])
+            outcomes[int(e["outcome"][-1])] += 1
+            total += take
+            n_episodes += 1
+            host_eps[next_emit] = None
+            next_emit += 1
+        # episodes past the first ones that already hold n_transitions rows are never needed
+        csum = np.cumsum(progress)
+        need = np.flatnonzero(csum >= n_transitions)
+        if len(need):
+            stop_uid = min(stop_uid, int(need[0]) + 1)
+            for u in [u for u in open_rows if u >= stop_uid]:
+                del open_rows[u]
         if total >= n_transitions:
-            excess = total - n_transitions
-            if excess:
-                for k in rows:
-                    buf[k][-1] = buf[k][-1][: len(buf[k][-1]) - excess]
-                n_buf -= excess
-                total = n_transitions
-        flush(final=False)
-    flush(final=True)
+            break
+        # refill the pool when fewer than ``refill`` entries are left
+        s_c, uid_c, ptr, n_av, nxt = carry
+        ptr, n_av = int(ptr), int(n_av)
+        if n_av - ptr < refill and int(nxt) < stop_uid:
+            f, nv = fresh()
+            pool, n_av = ro._merge(pool, jnp.int32(ptr), jnp.int32(n_av), f, jnp.int32(nv))
+            carry = (s_c, uid_c, jnp.int32(0), n_av, nxt)
+    writer.close()
     manifest = {
-        "format": FORMAT, "n_transitions": int(total), "chunks": chunks, "density": density, "seed": seed,
+        "format": FORMAT, "n_transitions": int(total), "chunks": writer.chunks, "density": density, "seed": seed,
         "episodes": n_episodes, "dropped_invalid_episodes": dropped,
         "expert_outcomes": {k: int(v) for k, v in zip(["running", "success", "collision", "timeout", "fall", "invalid_action"], outcomes)},
         "reward_terms": list(REWARD_TERMS), "waypoints": {"n": WAYPOINTS, "dt_s": WAYPOINT_DT},
         "env_config": dataclasses.asdict(cfg), "expert_config": dataclasses.asdict(ecfg),
-        "wall_s": time.time() - t0,
+        "batch": batch, "wall_s": time.time() - t0,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, default=str))
     return manifest

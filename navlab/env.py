@@ -23,7 +23,11 @@ Spec (all per environment; add a leading batch axis under vmap):
   privileged planner's field when the env was made with ``privileged=True`` (else None).
 
 ``step`` does not auto-reset; ``step_frozen`` leaves finished episodes unchanged (for rollouts of
-whole episodes in a fixed-length loop).
+whole episodes in a fixed-length loop); ``step_autoreset`` starts a new episode in place when one
+ends (for trainers such as PPO), keeping the finished episode's outcome in ``state.info``:
+    info["final_outcome"] [] i32, info["final_t"] [] i32 (episode length, steps),
+    info["final_path_length"] [] m, info["final_obs"] [75] (the terminal observation, e.g. for
+    bootstrapping a timeout) - valid where ``done``; zeros in a fresh ``reset`` state.
 """
 
 from __future__ import annotations
@@ -50,7 +54,9 @@ REWARD_TERMS = ("goal", "progress", "collision", "fall", "smoothness")
 class State:
     """body: body state pytree; episode: Episode (forest [M, 2], start, goal ...); obs [75];
     reward []; done [] bool; outcome [] i32; t [] i32; path_length [] m; goal_dist [] m;
-    cmd_hist [3, 3] (most recent first); metrics: dict of [] reward terms; plan: Plan or None."""
+    cmd_hist [3, 3] (most recent first); metrics: dict of [] reward terms; plan: Plan or None;
+    info: the last finished episode's final_outcome / final_t / final_path_length / final_obs
+    (written by ``step_autoreset``)."""
 
     body: Any
     episode: Episode
@@ -64,6 +70,7 @@ class State:
     cmd_hist: jax.Array
     metrics: dict
     plan: Any = None
+    info: dict | None = None
 
 
 class NavEnv:
@@ -111,6 +118,8 @@ class NavEnv:
             done=jnp.zeros((), bool), outcome=jnp.zeros((), jnp.int32), t=jnp.zeros((), jnp.int32),
             path_length=zero, goal_dist=dist, cmd_hist=cmd_hist,
             metrics={f"reward/{k}": zero for k in REWARD_TERMS}, plan=plan,
+            info={"final_outcome": jnp.zeros((), jnp.int32), "final_t": jnp.zeros((), jnp.int32),
+                  "final_path_length": zero, "final_obs": jnp.zeros((self.config.obs_size,), jnp.float32)},
         )
 
     # ---- step --------------------------------------------------------------------------------
@@ -158,6 +167,30 @@ class NavEnv:
         dyn = ("body", "obs", "reward", "outcome", "t", "path_length", "goal_dist", "cmd_hist", "metrics")
         changes = {k: jax.tree_util.tree_map(sel, getattr(state, k), getattr(new, k)) for k in dyn}
         return new.replace(done=state.done | new.done, **changes)
+
+    def step_autoreset(self, state: State, action: jax.Array, key: jax.Array,
+                       fresh: State | None = None) -> State:
+        """state, action [3], key -> State; where the step ends the episode the env restarts in place.
+
+        The returned state is the transition's ``reward``, ``done``, ``outcome`` and ``metrics``, and
+        where ``done`` the new episode's everything else (obs, body, episode, t = 0, path_length 0,
+        cmd_hist, plan) with the finished episode's final_outcome / final_t / final_path_length /
+        final_obs in ``info`` (Brax / Playground convention: ``obs`` is the next episode's first
+        observation). The next episode is ``reset(key)`` at ``config.density``, or ``fresh`` (a
+        State from ``reset``/``reset_to``, e.g. drawn from a precomputed pool) if given. Under
+        ``vmap`` the reset is computed for every env each step and selected; a privileged env would
+        recompute the planner field every step, so pass ``fresh`` from a pool there."""
+        new = self.step(state, action)
+        if fresh is None:
+            fresh = self.reset(key)
+        done = new.done
+        sel = lambda a, b: jnp.where(done, a, b)
+        nxt = jax.tree_util.tree_map(sel, fresh, new)
+        info = {"final_outcome": jnp.where(done, new.outcome, state.info["final_outcome"]),
+                "final_t": jnp.where(done, new.t, state.info["final_t"]),
+                "final_path_length": jnp.where(done, new.path_length, state.info["final_path_length"]),
+                "final_obs": jnp.where(done, new.obs, state.info["final_obs"])}
+        return nxt.replace(reward=new.reward, done=done, outcome=new.outcome, metrics=new.metrics, info=info)
 
     # ---- observation -------------------------------------------------------------------------
     def lidar(self, body_state: Any, trees: jax.Array) -> jax.Array:

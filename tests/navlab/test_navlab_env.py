@@ -84,3 +84,27 @@ def test_density_is_traced_one_program():
     n2 = np.asarray(reset(keys, 0.16).episode.forest.n).mean()
     assert reset._cache_size() == 1
     assert 3 < n1 < 20 and 120 < n2 < 170
+
+
+def test_step_autoreset_restarts_in_place_and_keeps_the_outcome(env):
+    from navlab.bodies import KinematicState
+    s = env.reset(jax.random.PRNGKey(3))
+    s = s.replace(body=KinematicState(pos=jnp.array([0.32, 15.0]), yaw=jnp.float32(np.pi), vel=jnp.array([1.0, 0, 0])))
+    s = env.step(s, jnp.array([0.5, 0.0, 0.0]))  # one running step first: t = 1 (still clear of the wall)
+    assert int(s.outcome) == RUNNING
+    k = jax.random.PRNGKey(11)
+    n = jax.jit(env.step_autoreset)(s, jnp.array([1.0, 0.0, 0.0]), k)
+    fresh = env.reset(k)
+    assert bool(n.done) and int(n.outcome) == COLLISION and float(n.metrics["reward/collision"]) == 1.0
+    assert int(n.info["final_outcome"]) == COLLISION and int(n.info["final_t"]) == 2
+    assert int(n.t) == 0 and float(n.path_length) == 0.0
+    np.testing.assert_allclose(np.asarray(n.obs), np.asarray(fresh.obs), atol=1e-6)  # jit vs eager ulps
+    np.testing.assert_array_equal(np.asarray(n.episode.forest.trees), np.asarray(fresh.episode.forest.trees))
+    # a running env is just ``step``; the next step from the reset state is a normal step of the new episode
+    s2 = env.reset(jax.random.PRNGKey(4))
+    a = jnp.array([0.5, 0.1, 0.2])
+    m = env.step_autoreset(s2, a, k)
+    np.testing.assert_allclose(np.asarray(m.obs), np.asarray(env.step(s2, a).obs), atol=1e-6)
+    assert int(m.info["final_t"]) == 0 and not bool(m.done)
+    m2 = env.step_autoreset(n, a, k)
+    assert int(m2.t) == 1 and not bool(m2.done)

@@ -66,6 +66,23 @@ def test_dataset_round_trip(small_ds):
     assert data["waypoints"].shape == (1500, 10, 2) and data["reward_terms"].shape == (1500, 5)
     np.testing.assert_array_equal(data["obs"][1:5], data["next_obs"][0:4])  # same episode, consecutive
     assert np.all(data["action"][:, 0] >= 0)
+    # whole episodes, contiguous and in order, each from t = 0; next_obs is the next row's obs
+    ep, t = data["episode"], data["t"]
+    new_ep = np.diff(ep) == 1
+    assert ep[0] == 0 and np.all(new_ep | (np.diff(ep) == 0)) and np.all(t[np.r_[True, new_ep]] == 0)
+    assert np.all(np.diff(t)[~new_ep] == 1)
+    same = ~new_ep
+    np.testing.assert_array_equal(data["obs"][1:][same], data["next_obs"][:-1][same])
+    assert data["done"][np.r_[new_ep, False]].all()  # every episode but the (truncated) last ends done
+    assert data["trees"].shape[0] == sum(len(np.unique(c)) for c in np.split(ep, [600, 1200]))
+    # waypoints: the own position 25 k steps later in this step's body frame, the final one repeated
+    last = np.flatnonzero(np.r_[new_ep, True])[0]  # last row of episode 0
+    for i in (0, 10, last - 30, last):
+        j = min(i + 25 * 3, last)
+        d = data["pose"][j, :2] - data["pose"][i, :2]
+        c, s_ = np.cos(data["pose"][i, 2]), np.sin(data["pose"][i, 2])
+        np.testing.assert_allclose(data["waypoints"][i, 2], [c * d[0] + s_ * d[1], -s_ * d[0] + c * d[1]], atol=1e-5)
+    assert m["episodes"] == len(np.unique(ep))
 
 
 def test_dataset_wrong_hash_and_truncation(small_ds, tmp_path):
