@@ -34,7 +34,7 @@ def machine() -> dict:
 def write(name: str, data: dict, out: Path, gpu: bool) -> None:
     out.mkdir(parents=True, exist_ok=True)
     p = out / f"navlab_{name}{'_gpu' if gpu else ''}.json"
-    p.write_text(json.dumps({"machine": machine(), **data}, indent=1, default=str))
+    p.write_text(json.dumps({"machine": machine(), "load_avg_at_end": os.getloadavg(), **data}, indent=1, default=str))
     print(f"-> {p}", flush=True)
 
 
@@ -67,17 +67,23 @@ def bench_throughput(batches, densities, steps=100, reps=3) -> dict:
 
 
 def bench_datagen(n, batch) -> dict:
+    """Two datasets of n transitions in one process: the first includes compilation, the second is
+    the warm rate (the compiled rollout is cached per configuration)."""
     from navlab.datasets import generate_expert_dataset
-    with tempfile.TemporaryDirectory() as d:
-        t = time.time()
-        m = generate_expert_dataset(n, d, batch=batch, chunk_size=max(n // 2, 1))
-        wall = time.time() - t
-    rate = n / wall
-    print(f"datagen  {n} transitions  batch {batch}  {wall:.1f}s (incl. compile)  {rate / 1e3:.1f}k transitions/s  "
-          f"-> 8.65M in {8.65e6 / rate / 60:.1f} min; outcomes {m['expert_outcomes']}", flush=True)
-    return {"n_transitions": n, "batch": batch, "wall_s": wall, "transitions_per_s": rate,
-            "extrapolated_8p65M_min": 8.65e6 / rate / 60, "expert_outcomes": m["expert_outcomes"],
-            "episodes": m["episodes"]}
+    runs = []
+    for seed in (0, 1):
+        with tempfile.TemporaryDirectory() as d:
+            t = time.time()
+            m = generate_expert_dataset(n, d, batch=batch, chunk_size=max(n // 2, 1), seed=seed)
+            wall = time.time() - t
+        runs.append({"seed": seed, "wall_s": wall, "transitions_per_s": n / wall, "episodes": m["episodes"],
+                     "expert_outcomes": m["expert_outcomes"], "load_avg": os.getloadavg()})
+        print(f"datagen  {n} transitions  batch {batch}  seed {seed}  {wall:.1f}s ({'incl. compile' if seed == 0 else 'warm'})  "
+              f"{n / wall / 1e3:.2f}k transitions/s  episodes {m['episodes']}  outcomes {m['expert_outcomes']}  "
+              f"load {os.getloadavg()[0]:.2f}", flush=True)
+    rate = runs[1]["transitions_per_s"]
+    return {"n_transitions": n, "batch": batch, "runs": runs, "transitions_per_s_warm": rate,
+            "first_call_s": runs[0]["wall_s"], "extrapolated_8p65M_min": 8.65e6 / rate / 60}
 
 
 def mlp_policy():
@@ -133,7 +139,7 @@ def main() -> None:
         if w == "throughput":
             data = bench_throughput([16384, 65536] if a.gpu else [4096], [0.04, 0.16])
         elif w == "datagen":
-            data = bench_datagen(1_000_000 if a.gpu else 50_000, 8192 if a.gpu else 256)
+            data = bench_datagen(1_000_000 if a.gpu else 50_000, 1024 if a.gpu else 64)
         elif w == "eval":
             data = bench_eval()
         elif w == "expert":

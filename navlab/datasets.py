@@ -15,6 +15,7 @@ Per transition (N = transitions in a chunk):
 from __future__ import annotations
 
 import dataclasses
+import functools
 import hashlib
 import json
 import time
@@ -105,6 +106,13 @@ class _Rollout:
         return (s, uid, ptr, n_avail, next_uid), rec
 
 
+@functools.lru_cache(maxsize=4)
+def _rollout_for(cfg: EnvConfig, ecfg: ExpertConfig, batch: int, segment: int, refill: int) -> _Rollout:
+    """One compiled rollout per configuration (a second dataset in the process skips compilation)."""
+    env = make_env(cfg, privileged=True)
+    return _Rollout(env, make_expert(env, ecfg), batch, segment, refill, per_step=max(4, batch // 64))
+
+
 def _waypoints(pose: np.ndarray, steps_per_wp: int) -> np.ndarray:
     """pose [T, 3] of ONE episode -> [T, 10, 2]: positions at +steps_per_wp * (1..10) steps in the
     robot frame at each step, repeating the episode's final position after it ends."""
@@ -174,12 +182,11 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     density = validate_density(density)
     cfg = (env_config or default_config()).replace(density=density)
     ecfg = expert_config or default_expert_config()
-    env = make_env(cfg, privileged=True)
-    act = make_expert(env, ecfg)
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refill = int(refill or max(batch // 4, 16))
-    ro = _Rollout(env, act, batch, segment, refill, per_step=max(4, batch // 64))
+    ro = _rollout_for(cfg, ecfg, int(batch), int(segment), refill)
+    env = ro.env
     steps_per_wp = int(round(WAYPOINT_DT / cfg.ctrl_dt))
     t0 = time.time()
     key = jax.random.PRNGKey(seed)

@@ -139,7 +139,7 @@ def path_from(plan: Plan, pos: jax.Array, n_cells: int, cfg: EnvConfig, pcfg: Pl
         nxt = _descend_step(plan, c, pcfg)
         return nxt, nxt
 
-    _, cells = jax.lax.scan(step, c0, None, length=n_cells)
+    _, cells = jax.lax.scan(step, c0, None, length=n_cells, unroll=n_cells <= 32)
     return jnp.concatenate([pos[None, :], cell_centre(cells, pcfg)], axis=0)
 
 
