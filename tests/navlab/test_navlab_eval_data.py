@@ -5,7 +5,9 @@ import pytest
 from navlab import datasets, evaluation
 from navlab.errors import DatasetError, EpisodesError, PolicyError, DensityError
 
-FORESTS_HASH = None  # pinned below by test_forests_hash_pinned
+# sha256 of the fixed evaluation episodes (6 densities x 100, NumPy PCG64 seed EVAL_SEED): the same on
+# every backend and jax version; it changes only if the sampler, the seed or the padding changes.
+FORESTS_HASH = "ce689d6c42417df8ed38c745cea4cab4a1024d137d972d48476295fcdd070f7e"
 
 
 def test_composite_known_inputs():
@@ -19,7 +21,7 @@ def test_composite_known_inputs():
 def test_forests_hash_pinned_and_deterministic():
     h = evaluation.forests_hash()
     assert h == evaluation.evaluation_set.__wrapped__()["hash"]
-    assert h == "PINNED" or len(h) == 64
+    assert h == FORESTS_HASH
     es = evaluation.evaluation_set()
     assert es["episodes"].start.shape == (600, 2)
     assert np.all(np.isfinite(es["expert_length"]))
