@@ -10,6 +10,10 @@ Per transition (N = transitions in a chunk):
     this step (hindsight from the rollout; repeats the final position after the episode ends),
   pose [N, 3] (x, y, yaw world), goal [N, 2], episode [N] (global episode index), t [N] step index,
   privileged: trees [E, M, 2] and tree_mask [E, M] per episode of the chunk (``episode - episode0``).
+Rows are whole episodes, contiguous and in episode order (t = 0, 1, ...); an episode may continue in
+the next chunk (both chunks then carry its trees); only the last episode may be cut, at exactly
+``n_transitions`` rows. Generation: ``batch`` auto-resetting envs in fixed-shape ``segment``-step
+scans (see ``_Rollout``); episodes are numbered in the order they start.
 """
 
 from __future__ import annotations
