@@ -169,7 +169,7 @@ def cmd_loop(args: argparse.Namespace) -> int:
 def cmd_demo(args: argparse.Namespace) -> int:
     from servers.demo import run_demo
 
-    return run_demo(lab=args.lab, arm=args.arm, replicates=args.replicates, scale=args.scale)
+    return run_demo(lab=args.lab, arm=args.arm, replicates=not args.no_replicates, scale=args.scale)
 
 
 def cmd_trace(args: argparse.Namespace) -> int:
@@ -290,7 +290,7 @@ def parser() -> argparse.ArgumentParser:
     demo = sub.add_parser("demo", help="the main job: one batch of PIL control end to end, on CPU, small scale")
     demo.add_argument("--lab", default="nodrift-demo-lab", help="lab directory (default: ./nodrift-demo-lab)")
     demo.add_argument("--arm", default="with-kkanbu", choices=["with-kkanbu", "without-kkanbu"])
-    demo.add_argument("--replicates", action="store_true", help="also run seeds 2 and 3 (several more minutes)")
+    demo.add_argument("--no-replicates", action="store_true", help="stop after seed 1 (the verdict then waits)")
     demo.add_argument("--scale", choices=["tiny", "small"], default="small", help="tiny: seconds of training (tests)")
     demo.set_defaults(func=cmd_demo)
 

@@ -1,8 +1,9 @@
 """`nodrift demo`: the main job on its embedded defaults.
 
 Creates a lab, loads and freezes the example kkanbu profile, and runs one batch of the PIL-control
-stream end to end on the kinematic body at small scale on the CPU (`servers.loop`), then prints
-the card and where the density-success plot and the audit trail are.
+stream end to end on the kinematic body at small scale on the CPU (`servers.loop`): seed 1, then
+seeds 2 and 3 unless seed 1 cratered, three analysis rounds and the register turn. It prints the
+card and where the density-success plot and the audit trail are.
 """
 
 from __future__ import annotations
@@ -30,7 +31,7 @@ def prepare_kkanbu(lab_root: Path) -> str:
     return freeze_profile(lab_root, "example")
 
 
-def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", replicates: bool = False,
+def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", replicates: bool = True,
              scale: str = "small") -> int:
     started = time.monotonic()
     root = open_lab(lab).root

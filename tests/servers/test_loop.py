@@ -18,7 +18,8 @@ def test_demo_in_both_arms_then_trace(tmp_path):
     assert with_arm.returncode == 0, with_arm.stderr[-3000:]
     assert "density-success plot:" in with_arm.stdout and "nodrift audit" in with_arm.stdout
     assert "experiment-builder -> kkanbu_answer" in with_arm.stdout  # the builder tried kkanbu and was refused
-    without = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "without-kkanbu", timeout=1500)
+    without = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "without-kkanbu", "--no-replicates",
+                          timeout=1500)
     assert without.returncode == 0, without.stderr[-3000:]
     assert "kkanbu consults: 0" in without.stdout
 
@@ -28,7 +29,11 @@ def test_demo_in_both_arms_then_trace(tmp_path):
     for summary in cards:
         card = store.get(summary.card_id)
         assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
-        assert card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
+    with_card, without_card = (store.get(c.card_id) for c in cards)
+    # Replicates ran unless seed 1 cratered (then the verdict waits for seeds that were refused).
+    crater = with_card.results.seeds[0].composite < 0.5 * store.get_stream("pil-control").anchor.composite
+    assert len(with_card.results.seeds) == (1 if crater else 3)
+    assert without_card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
         proposal = store.get_proposal(card.header.proposal_id)
         assert (proposal.consult_id is not None) == (summary.arm == "with-kkanbu")
     assert store.verify().ok
