@@ -20,7 +20,6 @@ from __future__ import annotations
 
 import dataclasses
 import functools
-import hashlib
 import json
 import time
 from pathlib import Path
@@ -32,19 +31,12 @@ import numpy as np
 
 from navlab.config import EnvConfig, ExpertConfig, default_config, default_expert_config, validate_density
 from navlab.env import REWARD_TERMS, make_env
+from navlab.files import sha256_file
 from navlab.errors import DatasetError, EpisodesError
 from navlab.expert import make_expert
 
 FORMAT = "navlab-expert-v1"
 WAYPOINTS, WAYPOINT_DT = 10, 0.5
-
-
-def _sha256(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as f:
-        for block in iter(lambda: f.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 class _Rollout:
@@ -164,7 +156,7 @@ class _ChunkWriter:
         name = f"chunk_{len(self.chunks):05d}.npz"
         p = self.out / name
         np.savez(p, trees=np.stack(trees), tree_mask=np.stack(masks), episode0=np.int64(part["episode"][0]), **part)
-        self.chunks.append({"file": name, "n": int(take), "bytes": p.stat().st_size, "sha256": _sha256(p)})
+        self.chunks.append({"file": name, "n": int(take), "bytes": p.stat().st_size, "sha256": sha256_file(p)})
         self.n_buf -= take
 
 
@@ -323,7 +315,7 @@ def load_dataset(path: str | Path, verify: bool = True) -> dict[str, np.ndarray]
             raise DatasetError(f"chunk {c['file']!r} has {size} bytes, the manifest says {c['bytes']} "
                                "(truncated or replaced); regenerate the dataset")
         if verify:
-            got = _sha256(f)
+            got = sha256_file(f)
             if got != c["sha256"]:
                 raise DatasetError(f"chunk {c['file']!r} has sha256 {got[:16]}..., the manifest says "
                                    f"{c['sha256'][:16]}...; the file was modified - regenerate it")

@@ -29,6 +29,7 @@ from pydantic import BaseModel, Field
 from navlab import components
 from navlab.errors import NavlabError
 from navlab.jobs.worker import PROJECT_ROOT
+from navlab.files import sha256_file
 
 NAME = re.compile(r"^[a-z][a-z0-9-]{0,47}$")
 _SCHEMA = """
@@ -69,12 +70,6 @@ class ToolkitEntry(BaseModel):
 
 def _iso(t: float | None) -> str | None:
     return None if t is None else datetime.fromtimestamp(t, timezone.utc).isoformat(timespec="seconds")
-
-
-def _sha256(path: Path) -> str:
-    import hashlib
-
-    return hashlib.sha256(path.read_bytes()).hexdigest()
 
 
 class Toolkit:
@@ -149,7 +144,7 @@ class Toolkit:
         self.conn.execute("INSERT OR REPLACE INTO toolkit (name, state, description, card_id, source, sha256, "
                           "registers, proposed_by, proposed_at) VALUES (?, 'pending', ?, ?, ?, ?, ?, ?, ?)",
                           (name, description.strip(), card_id, f"{card_id}/plugins/{source.name}",
-                           _sha256(self.path(name)), json.dumps(registers), proposer, time.time()))
+                           sha256_file(self.path(name)), json.dumps(registers), proposer, time.time()))
         return self.get(name)
 
     def promote(self, name: str, by: str) -> ToolkitEntry:
@@ -165,7 +160,7 @@ class Toolkit:
 
     def _verify(self, entry: ToolkitEntry) -> Path:
         path = Path(entry.file)
-        if not path.is_file() or _sha256(path) != entry.sha256:
+        if not path.is_file() or sha256_file(path) != entry.sha256:
             raise ToolkitError(f"toolkit file {path} is missing or changed since it was proposed "
                                f"(sha256 {entry.sha256[:12]}...); propose it again")
         return path

@@ -8,7 +8,6 @@ job whose worker died is found by `reap` and marked failed, never left running.
 
 from __future__ import annotations
 
-import hashlib
 import json
 import os
 import sqlite3
@@ -21,6 +20,7 @@ from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+from navlab.files import sha256_file
 from navlab.jobs.errors import JobStateError, UnknownJobError
 from navlab.jobs.handlers import target_of
 
@@ -106,14 +106,6 @@ class Job(BaseModel):
 
 def _iso(t: float | None) -> str | None:
     return None if t is None else datetime.fromtimestamp(t, timezone.utc).isoformat(timespec="milliseconds")
-
-
-def sha256_file(path: Path) -> str:
-    h = hashlib.sha256()
-    with open(path, "rb") as fh:
-        for block in iter(lambda: fh.read(1 << 20), b""):
-            h.update(block)
-    return h.hexdigest()
 
 
 def pid_alive(pid: int | None) -> bool:
