@@ -59,6 +59,35 @@ def _eval_hash() -> str:
     return eval_hash()
 
 
+def launch_anchor_problems(queue: JobQueue, cards: CardStore, card_id: str | None = None) -> list:
+    """Cross-check the planning hash and chain head each launch recorded in navlab.db against the
+    cards: a forger who rewrote cards.db (and recomputed its hashes) cannot also match these."""
+    from cards.errors import UnknownCard
+    from cards.models import VerifyProblem
+
+    problems = []
+    for job in queue.list(card_id=card_id, limit=1_000_000)[0]:
+        planned = job.spec.get("card_planning_hash")
+        if not planned or not job.card_id:
+            continue
+        try:
+            card = cards.get(job.card_id)
+        except UnknownCard:
+            problems.append(VerifyProblem(subject=job.card_id, event_n=None, problem="anchor_missing",
+                                          detail=f"navlab job {job.id} launched card {job.card_id!r}, which is gone"))
+            continue
+        if card.planning_hash != planned:
+            problems.append(VerifyProblem(subject=job.card_id, event_n=None, problem="anchor_mismatch",
+                                          detail=f"navlab job {job.id} recorded planning hash {planned[:16]}… at "
+                                                 f"launch; the card's planning now hashes to {str(card.planning_hash)[:16]}…"))
+        head = job.spec.get("card_head_at_launch")
+        if head and head not in {e.hash for e in cards.events(job.card_id)}:
+            problems.append(VerifyProblem(subject=job.card_id, event_n=None, problem="anchor_mismatch",
+                                          detail=f"navlab job {job.id} recorded chain head {head[:16]}… at launch; "
+                                                 "no event of the card has that hash any more"))
+    return problems
+
+
 class NavLab:
     def __init__(self, lab_root: str | Path, cards: CardStore):
         self.root = Path(lab_root).resolve()

@@ -203,8 +203,17 @@ def build(config: ServerConfig) -> NodriftServer:
 
     @server.tool(read_only=True)
     async def card_verify(card_id: CardId | None = None) -> VerifyReport:
-        """Recompute the hash chains (one card, or all) and cross-check the anchors kept outside cards.db."""
-        return store.verify(card_id, anchors=anchors.read() if anchors.path.exists() else [])
+        """Recompute the hash chains (one card, or all) and cross-check the anchors kept outside cards.db
+        (the anchor file and the launches recorded in navlab.db)."""
+        report = store.verify(card_id, anchors=anchors.read() if anchors.path.exists() else [])
+        if (server.lab.root / "navlab.db").exists():
+            from navlab.jobs import JobQueue
+            from navlab.lab import launch_anchor_problems
+
+            extra = launch_anchor_problems(JobQueue(server.lab.root), store, card_id)
+            if extra:
+                report = report.model_copy(update={"ok": False, "problems": report.problems + extra})
+        return report
 
     # -- resources ---------------------------------------------------------------------------------
 

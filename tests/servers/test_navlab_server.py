@@ -144,3 +144,28 @@ async def test_dashboard_resource(lab):
     async with Client(server.mcp) as client:
         text = (await client.read_resource("navlab://dashboard")).contents[0].text
     assert text.startswith("# navlab dashboard") and "queued: 0" in text
+
+
+async def test_card_verify_cross_checks_the_launch_recorded_in_navlab(lab):
+    import json
+    import sqlite3
+
+    lab.mkdir(parents=True)
+    make_card(lab)
+    R = Roles(lab, "auto")
+    card = "pil-control-b1"
+    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    await R.ok("code-reviewer", "nav_review", card_id=card, decision="approve", notes="ok")
+    await R.ok("maintainer", "nav_launch", card_id=card)
+    server = build_server("cardstore", ServerConfig.create(lab=lab, role="code-reviewer"))
+    async with Client(server.mcp) as client:
+        assert (await client.call_tool("card_verify", {"card_id": card})).structured_content["ok"]
+        # The launch's record disagrees with the card: one of the two was altered.
+        db = sqlite3.connect(lab / "navlab.db")
+        job_id, spec = db.execute("SELECT id, spec FROM jobs WHERE kind = 'train'").fetchone()
+        db.execute("UPDATE jobs SET spec = ? WHERE id = ?",
+                   (json.dumps({**json.loads(spec), "card_planning_hash": "0" * 64}), job_id))
+        db.commit()
+        report = (await client.call_tool("card_verify", {"card_id": card})).structured_content
+    assert not report["ok"]
+    assert [p["problem"] for p in report["problems"]] == ["anchor_mismatch"] and job_id in report["problems"][0]["detail"]
