@@ -29,13 +29,13 @@ def test_demo_in_both_arms_then_trace(tmp_path):
     for summary in cards:
         card = store.get(summary.card_id)
         assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
+        proposal = store.get_proposal(card.header.proposal_id)
+        assert (proposal.consult_id is not None) == (summary.arm == "with-kkanbu")
     with_card, without_card = (store.get(c.card_id) for c in cards)
     # Replicates ran unless seed 1 cratered (then the verdict waits for seeds that were refused).
     crater = with_card.results.seeds[0].composite < 0.5 * store.get_stream("pil-control").anchor.composite
     assert len(with_card.results.seeds) == (1 if crater else 3)
     assert without_card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
-        proposal = store.get_proposal(card.header.proposal_id)
-        assert (proposal.consult_id is not None) == (summary.arm == "with-kkanbu")
     assert store.verify().ok
 
     trace = nodrift_cli("trace", cards[0].card_id, "--lab", str(lab))
