@@ -76,6 +76,10 @@ def cmd_serve(args: argparse.Namespace) -> int:
     if args.transport == "http":
         role = None
     options = {}
+    if args.workers or args.devices:
+        if args.server != "navlab":
+            raise CliError("--workers and --devices start navlab job workers; they apply to `nodrift serve navlab`")
+        options.update(workers=str(args.workers or 1), devices=args.devices or "")
     if args.frozen:
         if args.server != "kkanbu":
             raise CliError("--frozen names a kkanbu snapshot; it applies to `nodrift serve kkanbu` only")
@@ -235,6 +239,8 @@ def parser() -> argparse.ArgumentParser:
     serve.add_argument("--port", type=int, default=8765)
     serve.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
     serve.add_argument("--frozen", metavar="SNAPSHOT", help="kkanbu only: answer from this snapshot, learn nothing")
+    serve.add_argument("--workers", type=int, default=0, help="navlab only: job workers to run with the server")
+    serve.add_argument("--devices", help="navlab only: comma-separated GPU ids, one per worker in turn")
     serve.set_defaults(func=cmd_serve)
 
     token = sub.add_parser("token", help="bearer tokens for HTTP")

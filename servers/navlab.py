@@ -26,7 +26,7 @@ from navlab.envelope import EnvelopeReport
 from navlab.errors import NavlabError
 from navlab.jobs import Job
 from navlab.jobs.queue import Artefact, Progress
-from navlab.jobs.worker import PROJECT_ROOT
+from navlab.jobs.worker import PROJECT_ROOT, die_with_parent
 from navlab.lab import Launched, NavLab
 from navlab.review import ApprovalStatus, Review
 from navlab.toolkit import ToolkitEntry
@@ -72,11 +72,14 @@ class AnchorInfo(BaseModel):
     config: ExperimentConfig
 
 
-def start_workers(lab_root, count: int) -> list[subprocess.Popen]:
-    """Embedded workers: child processes that die with the server."""
-    procs = [subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(lab_root)], cwd=PROJECT_ROOT,
-                              stdin=subprocess.DEVNULL, stdout=sys.stderr, stderr=sys.stderr)
-             for _ in range(count)]
+def start_workers(lab_root, count: int, devices: list[str]) -> list[subprocess.Popen]:
+    """Embedded workers: child processes that die with the server; with GPUs, one device each."""
+    procs = []
+    for i in range(count):
+        device = ["--device", devices[i % len(devices)]] if devices else []
+        procs.append(subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(lab_root), *device],
+                                      cwd=PROJECT_ROOT, stdin=subprocess.DEVNULL, stdout=sys.stderr,
+                                      stderr=sys.stderr, preexec_fn=die_with_parent))
 
     def stop() -> None:
         for proc in procs:
@@ -96,7 +99,8 @@ def build(config: ServerConfig) -> NodriftServer:
                            instructions="Build, train and evaluate navigation policies; jobs run in workers.")
     lab = NavLab(server.lab.root, open_lab_store(server.lab.root))
     if int(config.options.get("workers", 0) or 0) > 0:
-        start_workers(server.lab.root, int(config.options["workers"]))
+        devices = [d for d in config.options.get("devices", "").split(",") if d]
+        start_workers(server.lab.root, int(config.options["workers"]), devices)
 
     # -- workspaces ------------------------------------------------------------------------------
 

@@ -30,7 +30,7 @@ class Backend(Protocol):
     def stop(self, handle: object, grace_s: float) -> None: ...
 
 
-def _die_with_parent() -> None:
+def die_with_parent() -> None:
     # Linux: the job's process gets SIGKILL when its worker dies, so no orphan keeps a GPU.
     try:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
@@ -49,7 +49,7 @@ class LocalBackend:
         with open(log_path, "ab") as out:
             return subprocess.Popen([sys.executable, "-m", "navlab.jobs.runner", str(lab_root), job.id],
                                     stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                    start_new_session=True, preexec_fn=_die_with_parent)
+                                    start_new_session=True, preexec_fn=die_with_parent)
 
     def poll(self, handle: subprocess.Popen) -> int | None:
         return handle.poll()

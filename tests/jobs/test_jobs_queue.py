@@ -116,3 +116,28 @@ def test_a_killed_worker_is_detected_and_its_job_marked_failed(queue, tmp_path):
     done = queue.get(job.id)
     assert done.state == "failed" and "died" in done.error
     assert queue.reap() == []  # reaped once
+
+
+def test_navlab_server_with_embedded_workers_runs_jobs(tmp_path):
+    """`nodrift serve navlab --workers 2` runs queued jobs while it serves."""
+    import anyio
+    from mcp import Client, StdioServerParameters
+
+    queue = JobQueue(tmp_path)
+    jobs = [queue.submit("test-count", {"n": 2}).id for _ in range(2)]
+
+    async def serve_a_while():
+        params = StdioServerParameters(command=sys.executable, cwd=str(PROJECT_ROOT),
+                                       args=["-m", "servers.cli", "serve", "navlab", "--role", "maintainer",
+                                             "--lab", str(tmp_path), "--workers", "2"],
+                                       env={**os.environ, "PYTHONPATH": str(PROJECT_ROOT)})
+        async with Client(params) as client:
+            for _ in range(600):
+                states = [(await client.call_tool("nav_job_status", {"job_id": j})).structured_content["state"]
+                          for j in jobs]
+                if all(s == "succeeded" for s in states):
+                    return states
+                await anyio.sleep(0.1)
+        return states
+
+    assert anyio.run(serve_a_while) == ["succeeded", "succeeded"]
