@@ -151,7 +151,7 @@ def build(config: ServerConfig) -> NodriftServer:
         return components.listing(kind)
 
     @server.tool(read_only=True)
-    async def nav_anchors(scale: Literal["paper", "small"] = "paper") -> list[AnchorInfo]:
+    async def nav_anchors(scale: Literal["paper", "small", "tiny"] = "paper") -> list[AnchorInfo]:
         """The five paradigm streams and their anchor configurations."""
         return [AnchorInfo(stream=s, scale=scale, config=anchor_config(s, scale)) for s in STREAMS]
 
