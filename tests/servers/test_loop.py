@@ -9,12 +9,14 @@ import pytest
 from cards.lab import open_lab_store
 from tests.servers.support import nodrift_cli
 
-pytestmark = pytest.mark.slow
+pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
 
 def test_demo_in_both_arms_then_trace(tmp_path):
     lab = tmp_path / "lab"
-    with_arm = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "with-kkanbu", timeout=1500)
+    # Seed 1 only in both arms (the replicate rules have their own tests): CI time.
+    with_arm = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "with-kkanbu", "--no-replicates",
+                           timeout=1500)
     assert with_arm.returncode == 0, with_arm.stderr[-3000:]
     assert "density-success plot:" in with_arm.stdout and "nodrift audit" in with_arm.stdout
     assert "experiment-builder -> kkanbu_answer" in with_arm.stdout  # the builder tried kkanbu and was refused
@@ -31,11 +33,7 @@ def test_demo_in_both_arms_then_trace(tmp_path):
         assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
         proposal = store.get_proposal(card.header.proposal_id)
         assert (proposal.consult_id is not None) == (summary.arm == "with-kkanbu")
-    with_card, without_card = (store.get(c.card_id) for c in cards)
-    # Replicates ran unless seed 1 cratered (then the verdict waits for seeds that were refused).
-    crater = with_card.results.seeds[0].composite < 0.5 * store.get_stream("pil-control").anchor.composite
-    assert len(with_card.results.seeds) == (1 if crater else 3)
-    assert without_card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
+        assert card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
     assert store.verify().ok
 
     trace = nodrift_cli("trace", cards[0].card_id, "--lab", str(lab))
