@@ -325,7 +325,7 @@ class Loop:
                                       train_job=train_job)
             [done] = await self.wait_for(analyzer, [job["id"]])
             result = await analyzer.call("navlab", "nav_diagnostic_result", job_id=job["id"])
-            summary = json.dumps(result.get("summary", result), sort_keys=True)[:1500]
+            summary = json.dumps(compact((result.get("result") or {}).get("result", result)), sort_keys=True)[:1500]
             findings_so_far.append(f"{label}: {summary[:200]}")
             await analyzer.call("cardstore", "card_write_analysis", card_id=cid, round={
                 "round": round_no, "question": f"What do {label} show?",
@@ -354,6 +354,18 @@ class Loop:
             if card.get("design"):
                 tried.add(card["design"]["axis"]["name"])
         return tried
+
+
+def compact(value: Any, depth: int = 0) -> Any:
+    """A diagnostic's numbers without histograms, definitions or file lists: evidence a card can hold."""
+    if isinstance(value, dict):
+        return {k: compact(v, depth + 1) for k, v in value.items()
+                if k not in ("definitions", "artefacts", "bin_edges", "counts", "bin_edges_deg", "episodes", "beams")}
+    if isinstance(value, list):
+        return [compact(v, depth + 1) for v in value[:8]] + (["…"] if len(value) > 8 else [])
+    if isinstance(value, float):
+        return round(value, 3)
+    return value
 
 
 def freeze_profile(lab_root: Path, profile: str | None = None) -> str:
