@@ -30,6 +30,16 @@ def make_card(lab, card="pil-control-b1"):
     return store
 
 
+async def with_workspace(lab, era="auto"):
+    """A lab with one planned card and its workspace copied from the small PIL-control anchor."""
+    lab.mkdir(parents=True)
+    make_card(lab)
+    roles = Roles(lab, era)
+    await roles.ok("experiment-starter", "nav_workspace_create", card_id="pil-control-b1",
+                   parent="anchor:pil-control@small")
+    return roles, "pil-control-b1"
+
+
 class Roles:
     def __init__(self, lab, era):
         self.lab, self.era = lab, era
@@ -114,11 +124,7 @@ async def test_bad_input_is_refused_and_changes_nothing(lab, era):
 
 
 async def test_plugin_that_raises_at_import_fails_the_envelope(lab):
-    lab.mkdir(parents=True)
-    make_card(lab)
-    R = Roles(lab, "auto")
-    card = "pil-control-b1"
-    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    R, card = await with_workspace(lab)
     await R.ok("experiment-builder", "nav_file_write", card_id=card, path="plugins/broken.py",
                text="raise RuntimeError('half-written plugin')\n")
     envelope = await R.ok("code-reviewer", "nav_envelope_check", card_id=card)
@@ -127,11 +133,7 @@ async def test_plugin_that_raises_at_import_fails_the_envelope(lab):
 
 
 async def test_approval_is_void_after_a_change(lab):
-    lab.mkdir(parents=True)
-    make_card(lab)
-    R = Roles(lab, "auto")
-    card = "pil-control-b1"
-    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    R, card = await with_workspace(lab)
     await R.ok("code-reviewer", "nav_review", card_id=card, decision="approve", notes="ok")
     await R.ok("experiment-builder", "nav_file_write", card_id=card, path="plugins/late.py", text="x = 1\n")
     await R.refused("maintainer", "nav_launch", "approval is void", card_id=card)
@@ -150,11 +152,7 @@ async def test_card_verify_cross_checks_the_launch_recorded_in_navlab(lab):
     import json
     import sqlite3
 
-    lab.mkdir(parents=True)
-    make_card(lab)
-    R = Roles(lab, "auto")
-    card = "pil-control-b1"
-    await R.ok("experiment-starter", "nav_workspace_create", card_id=card, parent="anchor:pil-control@small")
+    R, card = await with_workspace(lab)
     await R.ok("code-reviewer", "nav_review", card_id=card, decision="approve", notes="ok")
     await R.ok("maintainer", "nav_launch", card_id=card)
     server = build_server("cardstore", ServerConfig.create(lab=lab, role="code-reviewer"))
