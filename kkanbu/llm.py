@@ -277,6 +277,28 @@ def text_value(obj: dict, key: str, required: bool = True) -> str:
 Parser = Callable[[str], dict]
 
 
+def _accept(value: dict, check: Callable[[dict], str | None] | None) -> dict:
+    reason = check(value) if check else None
+    if reason:
+        raise GenerationError(reason)
+    return value
+
+
+def _failure(gen: Any, exc: Exception, t0: float) -> Attempt:
+    # A generator's own bug or transport error must not break kkanbu: it is recorded and skipped.
+    msg = str(exc) if isinstance(exc, GenerationError) else f"{type(exc).__name__}: {exc}"
+    return Attempt(generator=gen.name, ok=False, error=msg[:300], seconds=round(time.perf_counter() - t0, 4))
+
+
+def _success(gen: Any, value: dict, attempts: list[Attempt], t0: float) -> ChainOutcome:
+    attempts.append(Attempt(generator=gen.name, ok=True, seconds=round(time.perf_counter() - t0, 4)))
+    return ChainOutcome(value, gen.name, attempts)
+
+
+def _all_failed(attempts: list[Attempt]) -> GenerationError:
+    return GenerationError("every generator failed: " + "; ".join(f"{a.generator}: {a.error}" for a in attempts))
+
+
 def run_chain(generators: Sequence[Any], request: GenerationRequest, parse: Parser,
               check: Callable[[dict], str | None] | None = None) -> ChainOutcome:
     """Try each generator in turn; the first reply that parses (and passes ``check``, which returns
@@ -285,23 +307,12 @@ def run_chain(generators: Sequence[Any], request: GenerationRequest, parse: Pars
     for gen in generators:
         t0 = time.perf_counter()
         try:
-            value = parse(gen.generate(request).text)
-            reason = check(value) if check else None
-            if reason:
-                raise GenerationError(reason)
-        except GenerationError as exc:
-            attempts.append(Attempt(generator=gen.name, ok=False, error=str(exc),
-                                    seconds=round(time.perf_counter() - t0, 4)))
+            value = _accept(parse(gen.generate(request).text), check)
+        except Exception as exc:
+            attempts.append(_failure(gen, exc, t0))
             continue
-        except Exception as exc:  # a generator's own bug or transport error must not break kkanbu
-            attempts.append(Attempt(generator=gen.name, ok=False,
-                                    error=f"{type(exc).__name__}: {exc}"[:300],
-                                    seconds=round(time.perf_counter() - t0, 4)))
-            continue
-        attempts.append(Attempt(generator=gen.name, ok=True, seconds=round(time.perf_counter() - t0, 4)))
-        return ChainOutcome(value, gen.name, attempts)
-    raise GenerationError("every generator failed: " + "; ".join(f"{a.generator}: {a.error}"
-                                                                 for a in attempts))
+        return _success(gen, value, attempts, t0)
+    raise _all_failed(attempts)
 
 
 async def arun_chain(generators: Sequence[Any], request: GenerationRequest, parse: Parser,
@@ -319,19 +330,12 @@ async def arun_chain(generators: Sequence[Any], request: GenerationRequest, pars
                 reply = gen.generate(request)
             else:
                 reply = await anyio.to_thread.run_sync(gen.generate, request)
-            value = parse(reply.text)
-            reason = check(value) if check else None
-            if reason:
-                raise GenerationError(reason)
+            value = _accept(parse(reply.text), check)
         except Exception as exc:
-            msg = str(exc) if isinstance(exc, GenerationError) else f"{type(exc).__name__}: {exc}"
-            attempts.append(Attempt(generator=gen.name, ok=False, error=msg[:300],
-                                    seconds=round(time.perf_counter() - t0, 4)))
+            attempts.append(_failure(gen, exc, t0))
             continue
-        attempts.append(Attempt(generator=gen.name, ok=True, seconds=round(time.perf_counter() - t0, 4)))
-        return ChainOutcome(value, gen.name, attempts)
-    raise GenerationError("every generator failed: " + "; ".join(f"{a.generator}: {a.error}"
-                                                                 for a in attempts))
+        return _success(gen, value, attempts, t0)
+    raise _all_failed(attempts)
 
 
 def as_generators(llm: Any, timeout_s: float = 60.0, env: dict | None = None) -> list[Any]:
