@@ -1,12 +1,17 @@
 """Paper-scale training runs on one accelerator: wall-clock and the composite with its profile.
 
-    python benchmarks/paper_scale.py pil-control [--transitions 8650000] [--steps 600000] [--out DIR]
+    python benchmarks/paper_scale.py pil-control [--transitions 8650000] [--steps 600000] [--data DIR]
+                                     [--action-noise 0.2,0,0.3] [--history 3] [--maf 0.3] [--tag NAME]
+    python benchmarks/paper_scale.py iql [--steps 600000] [--data DIR]
     python benchmarks/paper_scale.py ppo --seconds 240 [--envs 512]
 
-pil-control: expert data (8.65M transitions at δ 0.04) -> behaviour cloning (MLP 512-256-128, batch
-512, 600k steps, the paper's optimiser) -> the pinned evaluation sweep. ppo: PPO on the kinematic
-body for a wall-clock budget (the paper's 5e8 steps need more than one call allows; the record says
-how many steps ran). Prints a table and writes JSON naming the machine and the device.
+pil-control: expert data (8.65M transitions at δ 0.04; ``--action-noise`` perturbs the executed
+command, labels stay the expert's) -> behaviour cloning (MLP 512-256-128, batch 512, 600k steps, the
+paper's optimiser; ``--history`` previous commands read) -> the pinned evaluation sweep. iql: the
+same data -> IQL (batch 256, 600k steps). ppo: PPO on the kinematic body for a wall-clock budget
+(the paper's 5e8 steps need more than one call allows; the record says how many steps ran).
+``--data DIR`` keeps the generated dataset there and reuses it on the next run with the same
+generation options. Prints a table and writes JSON naming the machine and the device.
 """
 
 from __future__ import annotations
@@ -32,43 +37,83 @@ def machine() -> dict:
             "python": platform.python_version(), "cpu_count": os.cpu_count()}
 
 
+EPISODES = 100  # per density: the pinned sweep (``--episodes`` lowers it for a smoke run only)
+
+
 def evaluate_policy(policy_fn, params) -> dict:
     from navlab.evaluation import evaluate
 
     t = time.time()
-    result = evaluate(policy_fn, params)
+    result = evaluate(policy_fn, params, episodes=EPISODES)
     return {"eval_s": time.time() - t, "composite": result.composite,
-            "success": {str(d): r["success"] for d, r in result.per_density.items()}, "eval_hash": result.eval_hash}
+            "success": {str(d): r["success"] for d, r in result.per_density.items()},
+            "collision": {str(d): r["collision"] for d, r in result.per_density.items()},
+            "timeout": {str(d): r["timeout"] for d, r in result.per_density.items()},
+            "episodes": EPISODES, "eval_hash": result.eval_hash}
 
 
-def pil_control(args) -> dict:
-    from navlab.datasets import generate_expert_dataset, load_dataset
-    from navlab.train import bc
+def expert_data(args, record: dict, tmp: str) -> dict:
+    """Generate (or reuse, under ``--data``) the expert dataset; note its cost and outcomes in record."""
+    from navlab.config import default_expert_config
+    from navlab.datasets import generate_expert_dataset, load_dataset, load_manifest
+
+    noise = tuple(float(x) for x in args.action_noise.split(","))
+    where = Path(args.data) / f"n{args.transitions}_maf{args.maf}_noise{'-'.join(map(str, noise))}" if args.data else Path(tmp)
+    record.update(transitions=args.transitions, maf=args.maf, action_noise=list(noise))
+    if (where / "manifest.json").exists():
+        manifest = load_manifest(where)
+        print(f"reusing {where}", flush=True)
+    else:
+        t = time.time()
+        manifest = generate_expert_dataset(args.transitions, where, batch=args.gen_batch, chunk_size=1_000_000,
+                                           expert_config=default_expert_config().replace(maf=args.maf),
+                                           action_noise=noise)
+        record["datagen_s"] = time.time() - t
+        print(f"datagen {args.transitions} transitions in {record['datagen_s']:.1f} s", flush=True)
+    record["expert_outcomes"] = manifest["expert_outcomes"]
+    return load_dataset(where)
+
+
+def fit_and_evaluate(record: dict, trainer, batch: int, policy_fn) -> dict:
     from navlab.train.common import fit
 
-    record = {"paradigm": "pil-control", "transitions": args.transitions, "steps": args.steps, "batch": 512}
-    with tempfile.TemporaryDirectory(dir=args.scratch) as tmp:
-        t = time.time()
-        manifest = generate_expert_dataset(args.transitions, tmp, batch=args.gen_batch, chunk_size=1_000_000)
-        record["datagen_s"] = time.time() - t
-        record["expert_outcomes"] = manifest["expert_outcomes"]
-        print(f"datagen {args.transitions} transitions in {record['datagen_s']:.1f} s", flush=True)
-        data = load_dataset(tmp)
-        data = {"obs": data["obs"], "action": data["action"]}
-    cfg = bc.default_config()
-    cfg = dataclasses.replace(cfg, warmup_steps=min(cfg.warmup_steps, args.steps // 10),
-                              loop=dataclasses.replace(cfg.loop, total_steps=args.steps,
-                                                       steps_per_chunk=min(10_000, args.steps)))
-    trainer = bc.make_trainer(cfg, data)
     t = time.time()
     result = fit(trainer, jax.random.PRNGKey(0))
     record.update(train_s=time.time() - t, trained_steps=result.steps, stop_reason=result.stop_reason,
-                  best_val_loss=result.best_val_loss,
-                  samples_per_s=result.steps * cfg.batch_size / (time.time() - t))
+                  best_val_loss=result.best_val_loss, samples_per_s=result.steps * batch / (time.time() - t))
     print(f"train {result.steps} steps in {record['train_s']:.1f} s ({result.stop_reason}); val {result.best_val_loss}",
           flush=True)
-    record.update(evaluate_policy(bc.make_policy_fn(cfg.network), result.params))
+    record.update(evaluate_policy(policy_fn, result.params))
     return record
+
+
+def with_steps(cfg, steps: int):
+    return dataclasses.replace(cfg, warmup_steps=min(cfg.warmup_steps, steps // 10),
+                               loop=dataclasses.replace(cfg.loop, total_steps=steps,
+                                                        steps_per_chunk=min(10_000, steps)))
+
+
+def pil_control(args) -> dict:
+    from navlab.train import bc
+
+    record = {"paradigm": "pil-control", "steps": args.steps, "batch": 512, "history": args.history}
+    with tempfile.TemporaryDirectory(dir=args.scratch) as tmp:
+        data = expert_data(args, record, tmp)
+        data = {"obs": data["obs"], "action": data["action"]}
+    cfg = with_steps(bc.default_config(), args.steps)
+    cfg = dataclasses.replace(cfg, network=dataclasses.replace(cfg.network, history=args.history))
+    return fit_and_evaluate(record, bc.make_trainer(cfg, data), cfg.batch_size, bc.make_policy_fn(cfg.network))
+
+
+def iql(args) -> dict:
+    from navlab.train import iql as iql_mod
+
+    record = {"paradigm": "iql", "steps": args.steps, "batch": 256}
+    with tempfile.TemporaryDirectory(dir=args.scratch) as tmp:
+        data = iql_mod.from_expert_dataset(expert_data(args, record, tmp))
+    cfg = with_steps(iql_mod.default_config(), args.steps)
+    return fit_and_evaluate(record, iql_mod.make_trainer(cfg, data), cfg.batch_size,
+                            iql_mod.make_policy_fn(cfg.networks.actor))
 
 
 def ppo(args) -> dict:
@@ -97,7 +142,7 @@ def ppo(args) -> dict:
 
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser()
-    ap.add_argument("what", choices=["pil-control", "ppo"])
+    ap.add_argument("what", choices=["pil-control", "iql", "ppo"])
     ap.add_argument("--transitions", type=int, default=8_650_000)
     ap.add_argument("--steps", type=int, default=600_000)
     ap.add_argument("--gen-batch", type=int, default=8192)
@@ -105,13 +150,21 @@ def main(argv=None) -> int:
     ap.add_argument("--seconds", type=float, default=240)
     ap.add_argument("--max-steps", type=int, default=500_000_000)
     ap.add_argument("--scratch", default=None, help="folder for the temporary dataset")
+    ap.add_argument("--data", default=None, help="keep / reuse generated datasets in this folder")
+    ap.add_argument("--action-noise", default="0,0,0", help="std of the executed command's noise: vx,vy,vyaw")
+    ap.add_argument("--maf", type=float, default=0.3, help="the expert's minimum alignment factor")
+    ap.add_argument("--history", type=int, default=3, help="previous commands the BC network reads (0-3)")
+    ap.add_argument("--tag", default="", help="suffix of the result file name")
+    ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes per density (100 = pinned)")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
-    record = pil_control(args) if args.what == "pil-control" else ppo(args)
+    global EPISODES
+    EPISODES = args.episodes
+    record = {"pil-control": pil_control, "iql": iql, "ppo": ppo}[args.what](args)
     record["machine"] = machine()
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    path = out / f"paper_{args.what}_{record['machine']['platform']}.json"
+    path = out / f"paper_{args.what}{'_' + args.tag if args.tag else ''}_{record['machine']['platform']}.json"
     path.write_text(json.dumps(record, indent=1, default=str))
     print(json.dumps(record, indent=1, default=str))
     return 0

@@ -4,7 +4,8 @@ Layout of ``out_dir``: ``chunk_00000.npz`` ... and ``manifest.json`` with, per c
 name, transition count, byte size and sha256; ``load_dataset`` verifies every hash and size.
 
 Per transition (N = transitions in a chunk):
-  obs [N, 75], action [N, 3] (expert command), next_obs [N, 75], done [N] bool,
+  obs [N, 75], action [N, 3] (expert command, the label), executed [N, 3] (the command the env ran:
+  the expert's unless ``action_noise`` perturbs it), next_obs [N, 75], done [N] bool,
   reward [N] (scaled sum), reward_terms [N, 5] (unscaled, order ``REWARD_TERMS``),
   waypoints [N, 10, 2]: the expert's own future positions at +0.5 s ... +5 s in the robot frame at
     this step (hindsight from the rollout; repeats the final position after the episode ends),
@@ -51,12 +52,14 @@ class _Rollout:
     episodes before it already hold enough transitions).
     """
 
-    def __init__(self, env, act, batch: int, segment: int, refill: int, per_step: int):
+    def __init__(self, env, act, batch: int, segment: int, refill: int, per_step: int,
+                 action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)):
         self.env, self.batch, self.segment, self.refill = env, batch, segment, refill
         self.per_step = per_step
+        self.noise = tuple(float(x) for x in action_noise)
         self._fresh = jax.jit(self._fresh_impl)
         self._merge = jax.jit(self._merge_impl)
-        self._segment = jax.jit(lambda c, pool, stop: self._segment_impl(act, c, pool, stop))
+        self._segment = jax.jit(lambda c, pool, stop, nk: self._segment_impl(act, c, pool, stop, nk))
 
     def _fresh_impl(self, key):
         """key -> (State [R] with valid entries first, n_valid [], valid [R])."""
@@ -76,7 +79,7 @@ class _Rollout:
                                       pool, fresh)
         return both, jnp.minimum(left + n_fresh, cap).astype(jnp.int32)
 
-    def _segment_impl(self, act, carry, pool, stop_uid):
+    def _segment_impl(self, act, carry, pool, stop_uid, noise_key):
         env, k = self.env, self.per_step
         s, uid, ptr, n_avail, next_uid = carry
         s = s.replace(done=s.done | (uid >= stop_uid))  # episodes no longer needed stop here
@@ -84,8 +87,9 @@ class _Rollout:
         def body(c, _):
             s, uid, ptr, next_uid = c
             a = jax.vmap(act)(s)
-            n = jax.vmap(env.step_frozen)(s, a)
-            rec = {"obs": s.obs, "action": a, "next_obs": n.obs, "done": n.done, "alive": ~s.done,
+            x = self._perturb(a, noise_key, uid, s.t)
+            n = jax.vmap(env.step_frozen)(s, x)
+            rec = {"obs": s.obs, "action": a, "executed": x, "next_obs": n.obs, "done": n.done, "alive": ~s.done,
                    "reward": n.reward, "terms": jnp.stack([n.metrics[f"reward/{k}"] for k in REWARD_TERMS], -1),
                    "pose": jax.vmap(env.body.pose)(s.body), "t": s.t, "uid": uid, "outcome": n.outcome}
             # auto-reset: finished envs take the next pool entries, in env order, at most k per step
@@ -101,12 +105,25 @@ class _Rollout:
         (s, uid, ptr, next_uid), rec = jax.lax.scan(body, (s, uid, ptr, next_uid), None, length=self.segment)
         return (s, uid, ptr, n_avail, next_uid), rec
 
+    def _perturb(self, a: jax.Array, key: jax.Array, uid: jax.Array, t: jax.Array) -> jax.Array:
+        """The command the env executes: the expert's, plus Gaussian noise of std ``action_noise``
+        (per component, keyed by episode and step so a dataset is reproducible), clipped to the
+        command box. Labels stay the expert's clean command: the student sees states off the
+        expert's path and the expert's correction there (DART, Laskey et al. 2017)."""
+        if not any(self.noise):
+            return a
+        keys = jax.vmap(lambda u, k: jax.random.fold_in(jax.random.fold_in(key, u), k))(uid, t)
+        eps = jax.vmap(lambda k: jax.random.normal(k, (3,)))(keys)
+        return jnp.clip(a + eps * jnp.asarray(self.noise, jnp.float32), self.env.cmd_low, self.env.cmd_high)
+
 
 @functools.lru_cache(maxsize=4)
-def _rollout_for(cfg: EnvConfig, ecfg: ExpertConfig, batch: int, segment: int, refill: int) -> _Rollout:
+def _rollout_for(cfg: EnvConfig, ecfg: ExpertConfig, batch: int, segment: int, refill: int,
+                 action_noise: tuple[float, float, float]) -> _Rollout:
     """One compiled rollout per configuration (a second dataset in the process skips compilation)."""
     env = make_env(cfg, privileged=True)
-    return _Rollout(env, make_expert(env, ecfg), batch, segment, refill, per_step=max(4, batch // 64))
+    return _Rollout(env, make_expert(env, ecfg), batch, segment, refill, per_step=max(4, batch // 64),
+                    action_noise=action_noise)
 
 
 def _waypoints(pose: np.ndarray, steps_per_wp: int) -> np.ndarray:
@@ -164,7 +181,8 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
                             batch: int = 256, chunk_size: int = 1_000_000, seed: int = 0,
                             env_config: EnvConfig | None = None,
                             expert_config: ExpertConfig | None = None, segment: int = 100,
-                            refill: int | None = None) -> dict:
+                            refill: int | None = None,
+                            action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
     """Roll out the expert in ``batch`` auto-resetting envs until ``n_transitions`` are collected;
     write chunks and ``manifest.json`` into ``out_dir``; return the manifest.
 
@@ -172,7 +190,12 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     invalid ones dropped and counted) and written whole, in that order, truncated at exactly
     ``n_transitions`` rows: the dataset is the first episodes of one i.i.d. stream, with no bias
     towards short episodes. Device work is ``segment``-step scans of fixed shape [batch];
-    ``refill`` (default max(batch // 4, 16)) fresh planner fields are computed at a time."""
+    ``refill`` (default max(batch // 4, 16)) fresh planner fields are computed at a time.
+    ``action_noise`` (std of vx, vy, vyaw; default none) perturbs the executed command while the
+    label ``action`` stays the expert's (see ``_Rollout._perturb``); rows then hold ``executed``."""
+    noise = tuple(float(x) for x in action_noise)
+    if len(noise) != 3 or not all(np.isfinite(x) and x >= 0 for x in noise):
+        raise DatasetError(f"action_noise {action_noise!r} must be three finite stds >= 0 (vx, vy, vyaw), e.g. (0.2, 0.0, 0.3)")
     if isinstance(n_transitions, bool) or not isinstance(n_transitions, (int, np.integer)) or n_transitions <= 0:
         raise EpisodesError(f"n_transitions {n_transitions!r} must be a positive integer (paper: 8_650_000)")
     density = validate_density(density)
@@ -181,7 +204,8 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refill = int(refill or max(batch // 4, 16))
-    ro = _rollout_for(cfg, ecfg, int(batch), int(segment), refill)
+    ro = _rollout_for(cfg, ecfg, int(batch), int(segment), refill, noise)
+    noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)  # the episode stream uses PRNGKey(seed)
     env = ro.env
     steps_per_wp = int(round(WAYPOINT_DT / cfg.ctrl_dt))
     t0 = time.time()
@@ -219,9 +243,9 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     next_emit, total, n_episodes = 0, 0, 0
     outcomes = np.zeros(6, np.int64)
     stop_uid = np.iinfo(np.int32).max
-    keys = ("obs", "action", "next_obs", "done", "reward", "terms", "pose", "t", "outcome")
+    keys = ("obs", "action", "executed", "next_obs", "done", "reward", "terms", "pose", "t", "outcome")
     while total < n_transitions:
-        carry, rec = ro._segment(carry, pool, jnp.int32(min(stop_uid, np.iinfo(np.int32).max)))
+        carry, rec = ro._segment(carry, pool, jnp.int32(min(stop_uid, np.iinfo(np.int32).max)), noise_key)
         r = jax.device_get(rec)
         # env-major, time-ascending rows of live envs, grouped into runs of one episode
         alive = r["alive"].T
@@ -248,7 +272,7 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
             e = done_eps.pop(next_emit)
             take = min(len(e["t"]), n_transitions - total)
             wps = _waypoints(e["pose"], steps_per_wp)
-            rows = {"obs": e["obs"], "action": e["action"], "next_obs": e["next_obs"], "done": e["done"],
+            rows = {"obs": e["obs"], "action": e["action"], "executed": e["executed"], "next_obs": e["next_obs"], "done": e["done"],
                     "reward": e["reward"], "reward_terms": e["terms"], "waypoints": wps, "pose": e["pose"],
                     "goal": np.repeat(host_eps[next_emit]["goal"][None], len(e["t"]), 0),
                     "episode": np.full(len(e["t"]), next_emit, np.int64), "t": e["t"]}
@@ -281,7 +305,7 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
         "episodes": n_episodes, "dropped_invalid_episodes": dropped,
         "expert_outcomes": {k: int(v) for k, v in zip(["running", "success", "collision", "timeout", "fall", "invalid_action"], outcomes)},
         "reward_terms": list(REWARD_TERMS), "waypoints": {"n": WAYPOINTS, "dt_s": WAYPOINT_DT},
-        "env_config": dataclasses.asdict(cfg), "expert_config": dataclasses.asdict(ecfg),
+        "env_config": dataclasses.asdict(cfg), "expert_config": dataclasses.asdict(ecfg), "action_noise": list(noise),
         "batch": batch, "wall_s": time.time() - t0,
     }
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, default=str))

@@ -40,6 +40,7 @@ from navlab.train.errors import ConfigError
 OBS_DIM = 75
 N_BEAMS = 64
 LIDAR_RANGE_M = 10.0
+HISTORY_START, HISTORY_LEN = 2 + N_BEAMS, 3  # obs[66:75]: the previous 3 commands, most recent first
 GOAL_DIST_SCALE_M = 30.0 * math.sqrt(2.0)
 GOAL_SLICE = slice(0, 2)
 LIDAR_SLICE = slice(2, 66)
@@ -236,6 +237,7 @@ class NetworkSpec:
     action_input: bool = False
     attention: AttentionSpec = AttentionSpec()
     obs_dim: int = OBS_DIM
+    history: int = HISTORY_LEN
 
     def validate(self) -> "NetworkSpec":
         """Raise :class:`ConfigError` on an unknown choice or a bad size; return self."""
@@ -252,6 +254,9 @@ class NetworkSpec:
         if self.head == "waypoints" and (self.n_waypoints < 1 or self.waypoint_scale <= 0):
             raise ConfigError(f"n_waypoints {self.n_waypoints} must be ≥ 1 and waypoint_scale "
                               f"{self.waypoint_scale} > 0")
+        if not 0 <= self.history <= HISTORY_LEN or (self.history < HISTORY_LEN and self.obs_dim != OBS_DIM):
+            raise ConfigError(f"history {self.history!r} must be in [0, {HISTORY_LEN}] previous commands "
+                              f"(and < {HISTORY_LEN} only on the 75-value observation)")
         if self.encoder == "attention":
             if self.attention.embed_dim % self.attention.num_heads:
                 raise ConfigError(f"attention embed_dim {self.attention.embed_dim} must be divisible "
@@ -298,8 +303,15 @@ def make_network(spec: NetworkSpec) -> Network:
             params["log_std"] = jnp.zeros((CMD_DIM,), jnp.float32)
         return params
 
+    # the network reads only the `history` most recent commands: older ones enter as zeros (the
+    # normalised mean), so the observation stays 75 values and checkpoints keep their shapes
+    keep = np.ones(spec.obs_dim, np.float32)
+    keep[HISTORY_START + CMD_DIM * spec.history:HISTORY_START + CMD_DIM * HISTORY_LEN] = 0.0
+
     def apply_aux(params: Params, obs: jax.Array, action: jax.Array | None = None):
         aux: dict = {}
+        if spec.history < HISTORY_LEN:
+            obs = obs * keep
         if spec.encoder == "attention":
             x, aux["alpha"] = attention_apply(params["encoder"], obs, spec.attention)
         else:

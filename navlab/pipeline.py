@@ -18,7 +18,6 @@ from __future__ import annotations
 import dataclasses
 import importlib
 import json
-import math
 from pathlib import Path
 from typing import Any
 
@@ -30,7 +29,6 @@ TRAINERS = {"pil-control": "navlab.train.bc", "pil-trajectory": "navlab.train.tr
             "ppo": "navlab.train.ppo", "ppo-privileged": "navlab.train.ppo"}
 ONLINE = ("ppo", "ppo-privileged")
 LOOP_KEYS = {"steps": "total_steps", "steps_per_chunk": "steps_per_chunk", "patience": "patience"}
-GOAL_DIST_M = 30.0 * math.sqrt(2.0)
 
 
 class PipelineError(Exception):
@@ -93,7 +91,7 @@ def trainer_config(exp: ExperimentConfig):
     changes: dict[str, Any] = {"loop": loop}
     if hasattr(cfg, "network"):
         changes["network"] = dataclasses.replace(cfg.network, hidden=tuple(exp.network.hidden),
-                                                 encoder=exp.network.encoder,
+                                                 encoder=exp.network.encoder, history=exp.network.history,
                                                  head=cfg.network.head if exp.paradigm == "pil-trajectory"
                                                  else exp.network.head)
     return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS))
@@ -135,14 +133,12 @@ def online_env_config(exp: ExperimentConfig):
 
 def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
     """The arrays the trainer reads; IQL gets the appendix-B reward terms instead of the PPO reward."""
-    keys = {"pil-control": ["obs", "action"], "pil-trajectory": ["obs", "waypoints"],
-            "iql": ["obs", "action", "next_obs", "done"]}[exp.paradigm]
-    out = {k: data[k] for k in keys}
     if exp.paradigm == "iql":
-        out["goal_dist"] = data["obs"][:, 0] * GOAL_DIST_M
-        out["next_goal_dist"] = data["next_obs"][:, 0] * GOAL_DIST_M
-        out["waypoint_dist"] = np.linalg.norm(data["waypoints"], axis=-1).min(axis=-1)
-    return out
+        from navlab.train.iql import from_expert_dataset
+
+        return from_expert_dataset(data)
+    keys = {"pil-control": ["obs", "action"], "pil-trajectory": ["obs", "waypoints"]}[exp.paradigm]
+    return {k: data[k] for k in keys}
 
 
 # -- handlers ------------------------------------------------------------------------------------

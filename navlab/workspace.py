@@ -50,6 +50,7 @@ class NetworkSpec(BaseModel):
     hidden: list[int] = Field(default_factory=lambda: [512, 256, 128], description="core MLP (pinned)")
     encoder: str = Field("mlp", description="'mlp' or 'attention' (LiDAR beams as tokens), or a plugin encoder")
     head: str = Field("command", description="'command' (tanh-rescaled) or 'categorical', or a plugin head")
+    history: int = Field(3, ge=0, le=3, description="previous commands the network reads (action-history length)")
 
 
 class FilterSpec(BaseModel):

@@ -27,7 +27,7 @@ import jax.numpy as jnp
 
 from navlab.losses import (awr_actor_loss, awr_weights, double_q_loss, expectile_loss,
                            iql_reward_terms, soft_update, td_target)
-from navlab.nets import (OBS_DIM, NetworkSpec, clip_command, command_to_unit, gaussian_log_prob,
+from navlab.nets import (GOAL_DIST_SCALE_M, OBS_DIM, NetworkSpec, clip_command, command_to_unit, gaussian_log_prob,
                          make_network, normalize, normalizer_fit, normalizer_identity, unit_to_command)
 from navlab.train.common import (LoopConfig, Trainer, batched_mean, check_batch, make_optimizer,
                                  make_pure_train, pytree_dataclass, scan_updates, split_dataset,
@@ -135,6 +135,18 @@ def compute_reward(data, config: IQLConfig = IQLConfig()) -> jax.Array:
                              goal_radius=config.goal_radius, sparse_bonus=config.sparse_bonus,
                              dense_scale=config.dense_scale, path_scale=config.path_scale)
     return sum(terms.values())
+
+
+def from_expert_dataset(data) -> dict:
+    """IQL's arrays from a navlab expert dataset (:func:`navlab.datasets.load_dataset`): the executed
+    command as the action (it caused ``next_obs``), and the reward terms in metres - goal distance
+    from obs[0], distance to the nearest of the expert's future waypoints."""
+    import numpy as np
+
+    return {"obs": data["obs"], "action": data.get("executed", data["action"]), "next_obs": data["next_obs"],
+            "done": data["done"], "goal_dist": data["obs"][:, 0] * GOAL_DIST_SCALE_M,
+            "next_goal_dist": data["next_obs"][:, 0] * GOAL_DIST_SCALE_M,
+            "waypoint_dist": np.linalg.norm(data["waypoints"], axis=-1).min(axis=-1)}
 
 
 def make_policy_fn(spec: NetworkSpec = IQLNetworks().actor):

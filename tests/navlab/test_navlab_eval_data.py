@@ -87,6 +87,26 @@ def test_dataset_round_trip(small_ds):
     assert m["episodes"] == len(np.unique(ep))
 
 
+def test_action_noise_perturbs_execution_not_labels(small_ds, tmp_path):
+    """DART-style data: the env runs the noisy command (it enters the history), labels stay the
+    expert's clean command; the same seed gives the same dataset."""
+    clean = datasets.load_dataset(small_ds[0])
+    np.testing.assert_array_equal(clean["executed"], clean["action"])
+    runs = [datasets.generate_expert_dataset(400, tmp_path / f"n{i}", batch=4, segment=250,
+                                             action_noise=(0.3, 0.0, 0.5)) for i in range(2)]
+    a, b = (datasets.load_dataset(tmp_path / f"n{i}") for i in range(2))
+    np.testing.assert_array_equal(a["executed"], b["executed"])
+    assert runs[0]["action_noise"] == [0.3, 0.0, 0.5]
+    moved = np.abs(a["executed"] - a["action"]).max(axis=0)
+    assert moved[0] > 0.05 and moved[2] > 0.05 and moved[1] == 0.0
+    same = np.diff(a["episode"]) == 0  # the next row's newest history entry is the executed command
+    np.testing.assert_allclose(a["obs"][1:][same, 66:69], a["executed"][:-1][same], atol=1e-6)
+    # the label is what the expert would command in that (perturbed) state: finite and in range
+    assert np.all(a["action"][:, 0] >= 0) and np.all(a["action"][:, 1] == 0.0)
+    with pytest.raises(DatasetError, match="action_noise"):
+        datasets.generate_expert_dataset(10, tmp_path / "bad", action_noise=(0.1, -1.0, 0.0))
+
+
 def test_dataset_wrong_hash_and_truncation(small_ds, tmp_path):
     import shutil
     d, m = small_ds

@@ -92,7 +92,20 @@ def test_normalizer():
 
 @pytest.mark.parametrize("change,match", [({"activation": "sigmoidish"}, "activation"),
                                           ({"encoder": "cnn"}, "encoder"), ({"head": "x"}, "head"),
-                                          ({"hidden": ()}, "hidden"), ({"hidden": (8, -1)}, "hidden")])
+                                          ({"hidden": ()}, "hidden"), ({"hidden": (8, -1)}, "hidden"),
+                                          ({"history": 4}, "history"), ({"history": -1}, "history")])
 def test_bad_specs(change, match):
     with pytest.raises(ConfigError, match=match):
         nets.make_network(dataclasses.replace(nets.NetworkSpec(), **change))
+
+
+def test_history_length_hides_older_commands():
+    """history=h: the network's output depends on the h most recent commands only (obs[66:66+3h])."""
+    full, one = (nets.make_network(nets.NetworkSpec(history=h)) for h in (3, 1))
+    params = full.init(jax.random.PRNGKey(0))  # same shapes: a history-1 network loads these params
+    obs = jax.random.uniform(jax.random.PRNGKey(1), (4, 75))
+    older = obs.at[:, 69:75].set(obs[:, 69:75] + 1.0)  # change the 2nd and 3rd previous commands
+    newest = obs.at[:, 66:69].set(obs[:, 66:69] + 1.0)
+    np.testing.assert_array_equal(np.asarray(one.apply(params, obs)), np.asarray(one.apply(params, older)))
+    assert not np.allclose(np.asarray(one.apply(params, obs)), np.asarray(one.apply(params, newest)))
+    assert not np.allclose(np.asarray(full.apply(params, obs)), np.asarray(full.apply(params, older)))
