@@ -157,7 +157,7 @@ def generate_data(ctx) -> dict:
     else:
         ctx.progress(0.01, f"generating {spec['transitions']} expert transitions")
         manifest = generate_expert_dataset(int(spec["transitions"]), out, density=float(spec["density"]),
-                                           seed=int(spec["seed"]),
+                                           seed=int(spec["seed"]), action_noise=tuple(spec.get("action_noise", (0, 0, 0))),
                                            expert_config=default_expert_config().replace(maf=float(spec["maf"])))
     ctx.artefact(out / "manifest.json", "dataset-manifest")
     ctx.progress(1.0, f"{manifest['n_transitions']} transitions")

@@ -20,7 +20,7 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
 from navlab.errors import NavlabError
 
@@ -41,7 +41,17 @@ class DatasetSpec(BaseModel):
     transitions: int = Field(200_000, ge=1000, le=100_000_000, description="expert transitions to generate")
     density: float = Field(0.04, description="training density (pinned: 0.04)")
     maf: float = Field(0.3, ge=0.0, le=1.0, description="the expert's minimum alignment factor")
+    action_noise: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="std of Gaussian noise on the executed command (vx m/s, vy m/s, vyaw rad/s); "
+        "labels stay the expert's (DART-style recovery data)")
     seed: int = Field(0, ge=0)
+
+    @field_validator("action_noise")
+    @classmethod
+    def _noise_in_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(0.0 <= x <= 2.0 for x in v):
+            raise ValueError(f"action_noise {list(v)} must be three stds in [0, 2] (vx, vy, vyaw), e.g. [0.3, 0, 0.5]")
+        return v
 
 
 class NetworkSpec(BaseModel):
