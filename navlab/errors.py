@@ -34,3 +34,11 @@ class DatasetError(NavlabError):
 
 class PlannerError(NavlabError):
     """The privileged planner could not produce what was asked (e.g. too few solvable episodes)."""
+
+
+class Go1PolicyError(NavlabError):
+    """The Go1 locomotion policy file is missing, truncated, corrupt, mis-shaped or fails its hash."""
+
+
+class CommandRangeError(NavlabError, ValueError):
+    """A velocity command is outside the envelope's ranges (vx [0, 1.5], vy [-0.6, 0.6], vyaw [-1.2, 1.2])."""

@@ -15,8 +15,10 @@ Figures and sources
   (0, 0.9, -1.8) per leg (Menagerie's trunk height 0.27 m sinks the feet; we use the touching height): MuJoCo Menagerie ``unitree_go1/go1.xml`` and MuJoCo
   Playground ``locomotion/go1/xmls/go1_mjx_feetonly.xml`` (both derived from Unitree's URDF,
   BSD-3 / Apache-2.0); numbers only, no file copied.
-- Solver options iterations 1, ls_iterations 5, implicitfast integrator, eulerdamp off: Playground's
-  feet-only Go1 XML. Timestep 0.004 s, Kp 35, Kd 0.5 (as joint damping, Playground joystick sets
+- Solver options iterations 1, ls_iterations 5, eulerdamp off: Playground's feet-only Go1 XML.
+  Integrator: semi-implicit Euler (ours). Playground's ``implicitfast`` blew up in MJX 3.17 here: with
+  random actions at batch 64 for 100 control steps, 88 env-steps reached |qvel| > 200 (up to 1e16) with
+  implicitfast, 7 with implicitfast + 4 iterations, 0 with Euler (max |qvel| 42). Timestep 0.004 s, Kp 35, Kd 0.5 (as joint damping, Playground joystick sets
   ``dof_damping[6:] = Kd`` and ``gainprm/biasprm`` to Kp): Playground ``go1/joystick.py``
   (``sim_dt``, ``Kp``, ``Kd``) and shared/reference/simulation-facts.md.
 - Ours: pyramidal friction cone with condim 3 (MJX does not implement condim 1 with the elliptic cone
@@ -25,7 +27,7 @@ Figures and sources
 
 Joint / actuator order (qpos[7:], ctrl): FR (hip, thigh, calf), FL, RR, RL, as in Menagerie.
 Position actuators: force = Kp (ctrl − q) clipped to the torque limit; damping −Kd q̇ comes from the
-joint's damping (integrated implicitly by ``implicitfast``, as MJX supports).
+joint's damping (explicit with Euler; Kd dt / armature-inclusive inertia is small enough).
 
 ``go1_model()`` returns the cached ``mujoco.MjModel``; ``put_go1(model)`` the ``mjx.Model``.
 ``mjx`` is imported only inside functions, with stdout sent to stderr (its warp probe prints to
@@ -115,7 +117,7 @@ def build_spec():
     opt.iterations = 1
     opt.ls_iterations = 5
     opt.cone = mujoco.mjtCone.mjCONE_PYRAMIDAL
-    opt.integrator = mujoco.mjtIntegrator.mjINT_IMPLICITFAST
+    opt.integrator = mujoco.mjtIntegrator.mjINT_EULER
     opt.disableflags |= mujoco.mjtDisableBit.mjDSBL_EULERDAMP
 
     floor = spec.worldbody.add_geom()
