@@ -215,14 +215,15 @@ _COMPILED: dict = {}
 
 def evaluate(policy_fn: Callable, params: Any, *, episodes: int = 100,
              densities: tuple[float, ...] = EVAL_DENSITIES, init_carry: Any = None,
-             body: str = "kinematic") -> EvalResult:
-    """Evaluate ``policy_fn`` with ``params`` on the fixed sweep (see module docstring)."""
+             body: str = "kinematic", body_config: Any = None) -> EvalResult:
+    """Evaluate ``policy_fn`` with ``params`` on the fixed sweep (see module docstring).
+    ``body_config``: the body's config (e.g. ``Go1Config(policy_path=...)``; default its default)."""
     t0 = time.time()
     ec = _validate(EvalConfig(densities=tuple(densities), episodes=episodes, body=body))
     es = evaluation_set(ec)
-    env = make_env(es["config"])
+    env = make_env(es["config"], body_config=body_config)
     _check_policy(policy_fn, params, env.observation_size, init_carry)
-    key = (policy_fn, ec, init_carry is None)
+    key = (policy_fn, ec, init_carry is None, body_config)
     if key not in _COMPILED:
         if init_carry is None:
             act = lambda p, s, c: (policy_fn(p, s.obs), c)
@@ -235,14 +236,15 @@ def evaluate(policy_fn: Callable, params: Any, *, episodes: int = 100,
 
 def evaluate_expert(expert_config: ExpertConfig | None = None, *, episodes: int = 100,
                     densities: tuple[float, ...] = EVAL_DENSITIES,
-                    planner_config: PlannerConfig | None = None) -> EvalResult:
-    """Run the privileged expert on the same fixed evaluation episodes."""
+                    planner_config: PlannerConfig | None = None, body: str = "kinematic",
+                    body_config: Any = None) -> EvalResult:
+    """Run the privileged expert on the same fixed evaluation episodes (driving ``body``)."""
     from navlab.expert import make_expert
 
     t0 = time.time()
-    ec = _validate(EvalConfig(densities=tuple(densities), episodes=episodes))
+    ec = _validate(EvalConfig(densities=tuple(densities), episodes=episodes, body=body))
     es = evaluation_set(ec)
-    env = make_env(es["config"], privileged=True, planner_config=planner_config)
+    env = make_env(es["config"], privileged=True, planner_config=planner_config, body_config=body_config)
     act_e = make_expert(env, expert_config)
     final = jax.jit(lambda eps: rollout(env, eps, lambda s, c: (act_e(s), c)))(es["episodes"])
     return _summarise(final, es, ec, t0)
