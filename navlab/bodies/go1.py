@@ -131,7 +131,7 @@ class Go1Body:
             bad = ~np.isfinite(v) | (v < lo) | (v > hi)
             if np.any(bad):
                 raise CommandRangeError(
-                    f"command {n} = {v[bad].ravel()[0]!r} is outside [{lo}, {hi}] "
+                    f"command {n} = {float(v[bad].ravel()[0])!r} is outside [{lo}, {hi}] "
                     f"({'m/s' if i < 2 else 'rad/s'}); valid: vx in {c.vx_range}, vy in {c.vy_range}, "
                     f"vyaw in {c.vyaw_range}. Inside NavEnv (jit) commands are clipped to these ranges.")
         return cmd.astype(np.float32)
