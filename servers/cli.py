@@ -198,6 +198,24 @@ def cmd_export(args: argparse.Namespace) -> int:
     return 0
 
 
+def cmd_navlab(args: argparse.Namespace) -> int:
+    """``nodrift navlab train-locomotion | locomotion-report``: thin adapters over navlab.locomotion."""
+    if args.navlab_command == "train-locomotion":
+        from navlab.locomotion.train import main as train_main
+
+        argv = ["--steps", str(args.steps), "--envs", str(args.envs), "--seed", str(args.seed),
+                "--out", args.out, "--save-every", str(args.save_every)]
+        if args.time_limit_s is not None:
+            argv += ["--time-limit-s", str(args.time_limit_s)]
+        return train_main(argv)
+    from navlab.locomotion.report import main as report_main
+
+    argv = ["--out", args.out, "--envs", str(args.envs), "--steps", str(args.steps)]
+    if args.policy:
+        argv += ["--policy", args.policy]
+    return report_main(argv)
+
+
 def cmd_roles(args: argparse.Namespace) -> int:
     manifest = load_manifest(args.manifest)
     arm = manifest.arm(args.arm)
@@ -311,6 +329,22 @@ def parser() -> argparse.ArgumentParser:
     export.add_argument("--out", default=".", help="claude-code: folder for .mcp.json and .claude/")
     lab_arg(export)
     export.set_defaults(func=cmd_export)
+
+    nav = sub.add_parser("navlab", help="navlab tools: the Go1 locomotion policy")
+    nsub = nav.add_subparsers(dest="navlab_command", required=True)
+    tl = nsub.add_parser("train-locomotion", help="PPO-train the Go1 joystick policy in MJX (a GPU job)")
+    tl.add_argument("--steps", type=float, default=2e8, help="env steps (Playground: 2e8)")
+    tl.add_argument("--envs", type=int, default=8192)
+    tl.add_argument("--seed", type=int, default=0)
+    tl.add_argument("--out", required=True, help="directory for go1_policy.npz")
+    tl.add_argument("--time-limit-s", type=float, default=None, help="stop (and save) before this wall clock")
+    tl.add_argument("--save-every", type=int, default=5, help="chunks between intermediate saves")
+    lr = nsub.add_parser("locomotion-report", help="tracking report (table + plot) of a Go1 policy file")
+    lr.add_argument("--policy", help="policy .npz (default: the shipped one)")
+    lr.add_argument("--out", required=True)
+    lr.add_argument("--envs", type=int, default=1024)
+    lr.add_argument("--steps", type=int, default=500)
+    nav.set_defaults(func=cmd_navlab)
 
     roles = sub.add_parser("roles", help="print the role x tool table")
     roles.add_argument("--arm")
