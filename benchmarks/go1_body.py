@@ -19,23 +19,17 @@ from __future__ import annotations
 import argparse
 import json
 import os
-import platform
 import sys
 import tempfile
 import time
 from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
+sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import jax
 import jax.numpy as jnp
-
-
-def machine() -> dict:
-    d = jax.devices()[0]
-    return {"platform": d.platform, "device": getattr(d, "device_kind", str(d)), "n_devices": jax.device_count(),
-            "cpu_count": os.cpu_count(), "jax": jax.__version__, "python": platform.python_version(),
-            "host": platform.node()}
+from navlab_bench import machine
 
 
 def write(name: str, data: dict, out: Path, gpu: bool) -> None:

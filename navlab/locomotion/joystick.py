@@ -171,7 +171,10 @@ class JoystickEnv:
         command = sample_command(k_cmd, c)
         last_action = jnp.zeros(12, jnp.float32)
         clean = ph.proprioception(data.qpos, data.qvel, last_action, command)
-        feet_xy, contact = self._feet(self.template)
+        feet0, _ = self._feet(self.template)  # standing robot at the origin, heading 0
+        cy, sy = jnp.cos(yaw), jnp.sin(yaw)
+        feet_xy = jnp.stack(
+            [cy * feet0[:, 0] - sy * feet0[:, 1], sy * feet0[:, 0] + cy * feet0[:, 1]], axis=-1)
         air = jnp.zeros(4, jnp.float32)
         zero = jnp.zeros((), jnp.float32)
         t0 = jnp.zeros((), jnp.int32)

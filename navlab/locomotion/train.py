@@ -64,7 +64,7 @@ class LocoPPOConfig:
     reward_scaling: float = 1.0
     policy_hidden: tuple[int, ...] = (512, 256, 128)
     value_hidden: tuple[int, ...] = (512, 256, 128)
-    init_log_std: float = -0.5
+    init_log_std: float = -1.0  # ours: std 0.37; at 0.6 only 4% of random-policy steps had a reward > 0
     iterations_per_chunk: int = 10
     env: JoystickConfig = default_joystick_config()
 
@@ -332,7 +332,7 @@ def train(*, steps: int, out: str | Path, envs: int | None = None, seed: int = 0
             progress(p)
         is_last = chunk == n_chunks - 1
         out_of_time = (time_limit_s is not None
-                       and time.time() - t_start + 1.5 * float(np.mean(chunk_times[-5:])) + 30.0 > time_limit_s)
+                       and time.time() - t_start + 1.5 * float(np.mean(chunk_times[-5:])) + 60.0 > time_limit_s)
         if is_last or out_of_time:
             record = write(final=True)
             if out_of_time and not is_last:
