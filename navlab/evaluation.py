@@ -41,6 +41,8 @@ EVAL_SEED = 20240605
 COMPOSITE_WEIGHTS = {0.01: 1.0, 0.02: 1.0, 0.04: 1.0, 0.08: 1.5, 0.12: 2.0, 0.16: 2.5}
 _HASHED_MODULES = ("config.py", "forest.py", "lidar.py", "env.py", "planner.py", "evaluation.py",
                    "bodies/__init__.py", "bodies/base.py", "bodies/kinematic.py")
+# Hashed in addition when the sweep runs on the go1 body (the policy file's identity is in its record).
+_GO1_MODULES = ("bodies/go1.py", "bodies/go1_model.py", "locomotion/physics.py", "locomotion/weights.py")
 
 
 @dataclasses.dataclass(frozen=True)
@@ -102,7 +104,7 @@ def eval_hash(ec: EvalConfig | None = None) -> str:
     ec = _validate(ec or EvalConfig())
     h = hashlib.sha256()
     root = Path(__file__).parent
-    for rel in _HASHED_MODULES:
+    for rel in _HASHED_MODULES + (_GO1_MODULES if ec.body == "go1" else ()):
         h.update(rel.encode() + b"\0" + (root / rel).read_bytes() + b"\0")
     cfg = {"eval": dataclasses.asdict(ec), "env": dataclasses.asdict(eval_env_config(ec)),
            "planner": dataclasses.asdict(default_planner_config())}

@@ -7,8 +7,9 @@ A body is an object with
   clipped to the envelope's ranges,
 - ``pose(body_state) -> [3]`` (x, y, yaw) and ``velocity(body_state) -> [3]`` (body frame),
 - ``fallen(body_state) -> [] bool`` (always False for bodies that cannot fall).
-``body_state`` is any pytree; all functions are pure and jit/vmap-able. The ``go1`` MJX body will
-implement the same five functions (its state: MJX data + policy history)."""
+``body_state`` is any pytree; all functions are pure and jit/vmap-able. The ``go1`` MJX body
+(``navlab.bodies.go1``) implements the same five functions (its state: MJX data, last action, a
+latched fall flag and the last finite pose / velocity)."""
 
 from __future__ import annotations
 

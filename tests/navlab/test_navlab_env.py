@@ -65,8 +65,8 @@ def test_kinematic_lag_and_acceleration_limit():
 
 
 def test_registry_and_density_errors():
-    assert "kinematic" in body_names()
-    with pytest.raises(UnknownBodyError, match="valid bodies: kinematic"):
+    assert body_names() == ["go1", "kinematic"]
+    with pytest.raises(UnknownBodyError, match="valid bodies: go1, kinematic"):
         make_body("go2")
     for bad in (0.0, -0.1, 0.51, float("nan"), "dense"):
         with pytest.raises(DensityError):
