@@ -294,6 +294,7 @@ def train(*, steps: int, out: str | Path, envs: int | None = None, seed: int = 0
     def write(final: bool) -> dict:
         record = {
             "trained": True, "final": final, "steps": done_steps, "steps_requested": int(steps),
+            "stopped_early": final and done_steps < n_chunks * per_chunk,
             "wall_clock_s": round(time.time() - t_start, 1), "compile_s": round(compile_s, 1),
             "device": _device_name(), "jax_version": jax.__version__, "seed": int(seed),
             "config": dataclasses.asdict(config), "train_metrics": last, "history": history[-50:],

@@ -69,3 +69,16 @@ def test_tracking_report_writes_table_plot_and_json(tmp_path):
     standing = res["regions"]["standing"]
     if standing["n_envs"]:  # the untrained actor outputs ≈ 0: it stands, so standing errors are small
         assert standing["err_vx"] < 0.1 and standing["fall_rate"] == 0.0
+
+
+@pytest.mark.slow
+def test_time_limit_stops_early_and_still_leaves_a_recorded_policy(tmp_path):
+    from navlab.locomotion.train import default_loco_config, train
+
+    cfg = default_loco_config().replace(num_envs=4, unroll_length=4, num_minibatches=2, update_epochs=1,
+                                        policy_hidden=(8,), value_hidden=(8,), iterations_per_chunk=1)
+    rec = train(steps=16 * 100, out=tmp_path, config=cfg, time_limit_s=1.0, eval_envs=2, eval_steps=55,
+                progress=None)
+    pol = wlib.load_policy(tmp_path / wlib.POLICY_FILE)
+    assert rec["steps"] == 16 and pol.record["steps"] == 16 and pol.record["steps_requested"] == 1600
+    assert pol.record["final"] is True and pol.record["stopped_early"] is True and "final_tracking" in pol.record
