@@ -64,3 +64,17 @@ def test_frames_and_fall_test():
     assert bool(ph.fell(q.at[8].set(jnp.nan), qv))
     obs = ph.proprioception(q.at[8].set(jnp.nan), qv.at[7].set(1e9), jnp.zeros(12), jnp.zeros(3))
     assert obs.shape == (48,) and bool(jnp.all(jnp.isfinite(obs))) and float(jnp.max(obs)) <= ph.OBS_CLIP
+
+
+def test_mjx_import_writes_nothing_to_stdout():
+    """mjx prints 'Failed to import warp' to stdout without warp-lang; a stdio MCP stream must stay clean."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    code = "from navlab.bodies.go1_model import put_go1; put_go1(); print('', end='')"
+    r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120,
+                       env={**__import__("os").environ, "PYTHONPATH": str(root), "JAX_PLATFORMS": "cpu"})
+    assert r.returncode == 0, r.stderr
+    assert r.stdout == ""
