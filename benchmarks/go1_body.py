@@ -17,8 +17,6 @@ not a locomotion result). Needs only numpy, jax, optax, mujoco, mujoco-mjx.
 from __future__ import annotations
 
 import argparse
-import json
-import os
 import sys
 import tempfile
 import time
@@ -29,14 +27,11 @@ sys.path.insert(0, str(Path(__file__).resolve().parent))
 
 import jax
 import jax.numpy as jnp
-from navlab_bench import machine
+from navlab_bench import write as _write
 
 
 def write(name: str, data: dict, out: Path, gpu: bool) -> None:
-    out.mkdir(parents=True, exist_ok=True)
-    p = out / f"go1_{name}{'_gpu' if gpu else ''}.json"
-    p.write_text(json.dumps({"machine": machine(), "load_avg_at_end": os.getloadavg(), **data}, indent=1, default=str))
-    print(f"-> {p}", flush=True)
+    _write(name, data, out, gpu, prefix="go1")
 
 
 def policy_config(args):

@@ -31,9 +31,9 @@ def machine() -> dict:
             "host": platform.node()}
 
 
-def write(name: str, data: dict, out: Path, gpu: bool) -> None:
+def write(name: str, data: dict, out: Path, gpu: bool, prefix: str = "navlab") -> None:
     out.mkdir(parents=True, exist_ok=True)
-    p = out / f"navlab_{name}{'_gpu' if gpu else ''}.json"
+    p = out / f"{prefix}_{name}{'_gpu' if gpu else ''}.json"
     p.write_text(json.dumps({"machine": machine(), "load_avg_at_end": os.getloadavg(), **data}, indent=1, default=str))
     print(f"-> {p}", flush=True)
 

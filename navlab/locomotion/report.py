@@ -22,7 +22,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from navlab.locomotion import physics as ph
 from navlab.locomotion.joystick import JoystickEnv, default_joystick_config, sample_command
 from navlab.locomotion.weights import Go1Policy, load_policy, policy_action
 
