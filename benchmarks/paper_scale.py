@@ -38,13 +38,14 @@ def machine() -> dict:
 
 
 EPISODES = 100  # per density: the pinned sweep (``--episodes`` lowers it for a smoke run only)
+BODY = "kinematic"  # ``--body go1``: the same runs on the Go1 under its frozen locomotion policy
 
 
 def evaluate_policy(policy_fn, params) -> dict:
     from navlab.evaluation import evaluate
 
     t = time.time()
-    result = evaluate(policy_fn, params, episodes=EPISODES)
+    result = evaluate(policy_fn, params, episodes=EPISODES, body=BODY)
     return {"eval_s": time.time() - t, "composite": result.composite,
             "success": {str(d): r["success"] for d, r in result.per_density.items()},
             "collision": {str(d): r["collision"] for d, r in result.per_density.items()},
@@ -54,12 +55,12 @@ def evaluate_policy(policy_fn, params) -> dict:
 
 def expert_data(args, record: dict, tmp: str) -> dict:
     """Generate (or reuse, under ``--data``) the expert dataset; note its cost and outcomes in record."""
-    from navlab.config import default_expert_config
+    from navlab.config import default_config, default_expert_config
     from navlab.datasets import generate_expert_dataset, load_dataset, load_manifest
 
     noise = tuple(float(x) for x in args.action_noise.split(","))
-    where = Path(args.data) / f"n{args.transitions}_maf{args.maf}_noise{'-'.join(map(str, noise))}" if args.data else Path(tmp)
-    record.update(transitions=args.transitions, maf=args.maf, action_noise=list(noise))
+    where = Path(args.data) / f"{BODY}_n{args.transitions}_maf{args.maf}_noise{'-'.join(map(str, noise))}" if args.data else Path(tmp)
+    record.update(transitions=args.transitions, maf=args.maf, action_noise=list(noise), body=BODY)
     if (where / "manifest.json").exists():
         manifest = load_manifest(where)
         print(f"reusing {where}", flush=True)
@@ -67,7 +68,7 @@ def expert_data(args, record: dict, tmp: str) -> dict:
         t = time.time()
         manifest = generate_expert_dataset(args.transitions, where, batch=args.gen_batch, chunk_size=1_000_000,
                                            expert_config=default_expert_config().replace(maf=args.maf),
-                                           action_noise=noise)
+                                           action_noise=noise, env_config=default_config().replace(body=BODY))
         record["datagen_s"] = time.time() - t
         print(f"datagen {args.transitions} transitions in {record['datagen_s']:.1f} s", flush=True)
     record["expert_outcomes"] = manifest["expert_outcomes"]
@@ -122,7 +123,9 @@ def ppo(args) -> dict:
 
     cfg = ppo_mod.default_config()
     cfg = dataclasses.replace(cfg, num_envs=args.envs, total_steps=args.max_steps)
-    trainer = ppo_mod.make_trainer(cfg)
+    from navlab.config import default_config
+
+    trainer = ppo_mod.make_trainer(cfg, env_config=default_config().replace(body=BODY))
     deadline = time.time() + args.seconds
     steps = {"n": 0}
 
@@ -133,7 +136,7 @@ def ppo(args) -> dict:
     t = time.time()
     result = fit(trainer, jax.random.PRNGKey(0), progress=progress)
     wall = time.time() - t
-    record = {"paradigm": "ppo", "envs": args.envs, "wall_s": wall, "env_steps": result.steps * trainer.samples_per_step,
+    record = {"paradigm": "ppo", "body": BODY, "envs": args.envs, "wall_s": wall, "env_steps": result.steps * trainer.samples_per_step,
               "env_steps_per_s": result.steps * trainer.samples_per_step / wall, "stop_reason": result.stop_reason}
     print(f"ppo {record['env_steps']:.3g} env steps in {wall:.0f} s", flush=True)
     record.update(evaluate_policy(trainer.policy_fn, result.params))
@@ -156,10 +159,11 @@ def main(argv=None) -> int:
     ap.add_argument("--history", type=int, default=3, help="previous commands the BC network reads (0-3)")
     ap.add_argument("--tag", default="", help="suffix of the result file name")
     ap.add_argument("--episodes", type=int, default=100, help="evaluation episodes per density (100 = pinned)")
+    ap.add_argument("--body", default="kinematic", help="kinematic or go1")
     ap.add_argument("--out", default=str(Path(__file__).parent / "results"))
     args = ap.parse_args(argv)
-    global EPISODES
-    EPISODES = args.episodes
+    global EPISODES, BODY
+    EPISODES, BODY = args.episodes, args.body
     record = {"pil-control": pil_control, "iql": iql, "ppo": ppo}[args.what](args)
     record["machine"] = machine()
     out = Path(args.out)

@@ -40,6 +40,13 @@ _TRAINER = {
 }
 
 
+# Demonstrations of the PIL-control and IQL anchors: the executed command carries Gaussian noise
+# (std vx 0.3 m/s, vy 0, vyaw 0.5 rad/s) while labels stay the expert's (DART). On clean expert
+# data the student copies its own command history and drifts into trees (composite 34.0 at paper
+# scale on an H100); with this noise it reaches 84.6 (benchmarks/README.md, "PIL control").
+ANCHOR_ACTION_NOISE = {"pil-control": (0.3, 0.0, 0.5), "iql": (0.3, 0.0, 0.5)}
+
+
 def parse_anchor(ref: str) -> tuple[str, str]:
     """'anchor:ppo@small' -> ('ppo', 'small'); the scale defaults to 'paper'."""
     body = ref.removeprefix("anchor:")
@@ -59,6 +66,7 @@ def anchor_config(stream: str, scale: str = "paper") -> ExperimentConfig:
     return ExperimentConfig(
         stream=stream,
         paradigm=STREAMS[stream],
-        dataset=DatasetSpec(transitions=transitions if offline else 1000),
+        dataset=DatasetSpec(transitions=transitions if offline else 1000,
+                            action_noise=ANCHOR_ACTION_NOISE.get(stream, (0.0, 0.0, 0.0))),
         trainer=dict(_TRAINER[(stream, scale)]),
     )

@@ -190,7 +190,7 @@ class NavLab:
     def _dataset_job(self, card_id: str, config: ExperimentConfig) -> str | None:
         if config.paradigm not in OFFLINE:
             return None
-        spec = config.dataset.model_dump()
+        spec = {**config.dataset.model_dump(), "body": config.body}  # demonstrations on the card's body
         key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
         spec["dataset_dir"] = str(self.root / "datasets" / key)
         for job in self.queue.list(state="succeeded", limit=10_000)[0] + self.queue.list(state="running")[0] + \

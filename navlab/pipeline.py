@@ -147,7 +147,7 @@ def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str
 def generate_data(ctx) -> dict:
     """Expert demonstrations for a dataset spec; an existing, verifying dataset is reused."""
     from navlab.datasets import generate_expert_dataset, load_manifest
-    from navlab.config import default_expert_config
+    from navlab.config import default_config, default_expert_config
 
     spec = ctx.spec
     out = Path(spec["dataset_dir"])
@@ -158,6 +158,7 @@ def generate_data(ctx) -> dict:
         ctx.progress(0.01, f"generating {spec['transitions']} expert transitions")
         manifest = generate_expert_dataset(int(spec["transitions"]), out, density=float(spec["density"]),
                                            seed=int(spec["seed"]), action_noise=tuple(spec.get("action_noise", (0, 0, 0))),
+                                           env_config=default_config().replace(body=spec.get("body", "kinematic")),
                                            expert_config=default_expert_config().replace(maf=float(spec["maf"])))
     ctx.artefact(out / "manifest.json", "dataset-manifest")
     ctx.progress(1.0, f"{manifest['n_transitions']} transitions")
