@@ -119,12 +119,27 @@ def test_missing_policy_file_is_a_clear_error(tmp_path):
         make_body("go1", Go1Config(policy_path=str(tmp_path / "absent.npz")))
 
 
-def test_shipped_policy_absent_or_trained():
-    if wlib.SHIPPED_PATH.is_file():
-        assert wlib.load_policy().record["trained"] is True
-    else:
-        with pytest.raises(Go1PolicyError, match="train-locomotion"):
-            make_env(default_config().replace(body="go1"))
+def test_shipped_policy_is_trained_and_tracks_commands():
+    """The package's policy file carries its training record and walks where it is told: body-frame
+    velocity after 1.6 s and the pose displacement over the last second match the command."""
+    record = wlib.load_policy().record
+    assert record["trained"] is True and record["steps"] >= 10**8 and "H100" in record["device"]
+    assert max(record["final_tracking"][k] for k in ("err_vx", "err_vy", "err_vyaw")) < 0.1
+    body = make_body("go1")
+    cmds = jnp.array([[1.0, 0.0, 0.0], [0.3, 0.4, 0.0], [0.0, 0.0, 1.0]], jnp.float32)
+    step = jax.jit(jax.vmap(body.step))
+    s = jax.vmap(body.reset)(jax.random.split(jax.random.PRNGKey(0), 3), jnp.zeros((3, 3)))
+    poses = []
+    for _ in range(130):
+        s = step(s, cmds)
+        poses.append(np.asarray(jax.vmap(body.pose)(s)))
+    assert not np.asarray(jax.vmap(body.fallen)(s)).any()
+    np.testing.assert_allclose(np.asarray(jax.vmap(body.velocity)(s)), np.asarray(cmds), atol=0.15)
+    p = np.stack(poses)
+    speed = np.linalg.norm(p[-1, :, :2] - p[-51, :, :2], axis=-1) / (50 * body.dt)
+    yaw_rate = np.unwrap(p[:, 2, 2])
+    assert abs(speed[0] - 1.0) < 0.15 and abs(speed[1] - 0.5) < 0.15
+    assert abs((yaw_rate[-1] - yaw_rate[-51]) / (50 * body.dt) - 1.0) < 0.15
 
 
 def test_truncated_and_corrupt_files_are_refused(policy_path, tmp_path):
