@@ -199,21 +199,13 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_navlab(args: argparse.Namespace) -> int:
-    """``nodrift navlab train-locomotion | locomotion-report``: thin adapters over navlab.locomotion."""
+    """``nodrift navlab train-locomotion | locomotion-report ARGS``: the navlab.locomotion entry points,
+    their own options passed through (``--help`` lists them)."""
     if args.navlab_command == "train-locomotion":
-        from navlab.locomotion.train import main as train_main
-
-        argv = ["--steps", str(args.steps), "--envs", str(args.envs), "--seed", str(args.seed),
-                "--out", args.out, "--save-every", str(args.save_every)]
-        if args.time_limit_s is not None:
-            argv += ["--time-limit-s", str(args.time_limit_s)]
-        return train_main(argv)
-    from navlab.locomotion.report import main as report_main
-
-    argv = ["--out", args.out, "--envs", str(args.envs), "--steps", str(args.steps)]
-    if args.policy:
-        argv += ["--policy", args.policy]
-    return report_main(argv)
+        from navlab.locomotion.train import main as entry
+    else:
+        from navlab.locomotion.report import main as entry
+    return entry(args.args)
 
 
 def cmd_roles(args: argparse.Namespace) -> int:
@@ -332,18 +324,10 @@ def parser() -> argparse.ArgumentParser:
 
     nav = sub.add_parser("navlab", help="navlab tools: the Go1 locomotion policy")
     nsub = nav.add_subparsers(dest="navlab_command", required=True)
-    tl = nsub.add_parser("train-locomotion", help="PPO-train the Go1 joystick policy in MJX (a GPU job)")
-    tl.add_argument("--steps", type=float, default=2e8, help="env steps (Playground: 2e8)")
-    tl.add_argument("--envs", type=int, default=8192)
-    tl.add_argument("--seed", type=int, default=0)
-    tl.add_argument("--out", required=True, help="directory for go1_policy.npz")
-    tl.add_argument("--time-limit-s", type=float, default=None, help="stop (and save) before this wall clock")
-    tl.add_argument("--save-every", type=int, default=5, help="chunks between intermediate saves")
-    lr = nsub.add_parser("locomotion-report", help="tracking report (table + plot) of a Go1 policy file")
-    lr.add_argument("--policy", help="policy .npz (default: the shipped one)")
-    lr.add_argument("--out", required=True)
-    lr.add_argument("--envs", type=int, default=1024)
-    lr.add_argument("--steps", type=int, default=500)
+    for name, text in (("train-locomotion", "PPO-train the Go1 joystick policy in MJX (a GPU job; --steps, --envs, "
+                                            "--out, --time-limit-s ...)"),
+                       ("locomotion-report", "tracking report (table + plot) of a Go1 policy file (--policy, --out ...)")):
+        nsub.add_parser(name, help=text, add_help=False)  # options: the entry point's own (main passes them)
     nav.set_defaults(func=cmd_navlab)
 
     roles = sub.add_parser("roles", help="print the role x tool table")
@@ -353,7 +337,12 @@ def parser() -> argparse.ArgumentParser:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    args = parser().parse_args(argv)
+    p = parser()
+    args, extra = p.parse_known_args(argv)
+    if args.command == "navlab":
+        args.args = extra
+    elif extra:
+        p.error(f"unrecognized arguments: {' '.join(extra)}")
     try:
         return args.func(args)
     except (CliError, *USER_ERRORS, *_library_errors()) as exc:

@@ -82,3 +82,19 @@ def test_time_limit_stops_early_and_still_leaves_a_recorded_policy(tmp_path):
     pol = wlib.load_policy(tmp_path / wlib.POLICY_FILE)
     assert rec["steps"] == 16 and pol.record["steps"] == 16 and pol.record["steps_requested"] == 1600
     assert pol.record["final"] is True and pol.record["stopped_early"] is True and "final_tracking" in pol.record
+
+
+def test_cli_passes_options_to_the_locomotion_entry_points():
+    """`nodrift navlab train-locomotion --help` shows the trainer's own options; a bad option of
+    another command is still refused."""
+    import subprocess
+    import sys
+    from pathlib import Path
+
+    root = Path(__file__).resolve().parents[2]
+    run = lambda *a: subprocess.run([sys.executable, "-m", "servers.cli", *a], capture_output=True, text=True,
+                                    cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}, timeout=120)
+    out = run("navlab", "train-locomotion", "--help")
+    assert out.returncode == 0 and "--time-limit-s" in out.stdout and "--envs" in out.stdout
+    bad = run("roles", "--bogus")
+    assert bad.returncode == 2 and "unrecognized arguments: --bogus" in bad.stderr
