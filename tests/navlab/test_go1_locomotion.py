@@ -48,9 +48,10 @@ def test_tiny_ppo_run_writes_a_loadable_policy_with_its_record(tmp_path):
     assert all(np.isfinite(p["reward"]) and p["steps_per_s"] > 0 for p in seen)
     pol = wlib.load_policy(tmp_path / wlib.POLICY_FILE)
     assert pol.record["trained"] is True and pol.record["final"] is True and pol.record["steps"] == 384
-    for k in ("wall_clock_s", "compile_s", "device", "jax_version", "seed", "config"):
-        assert k in pol.record
-    assert set(pol.record["final_tracking"]) == {"n_envs", "err_vx", "err_vy", "err_vyaw", "fall_rate"}
+    shipped = wlib.load_policy().record  # training again yields a record of the same fields as the shipped one
+    assert set(pol.record) == set(shipped) and set(pol.record["config"]) == set(shipped["config"])
+    assert set(pol.record["final_tracking"]) == set(shipped["final_tracking"]) == {
+        "n_envs", "err_vx", "err_vy", "err_vyaw", "fall_rate"}
     assert [l["w"].shape for l in pol.layers] == [(48, 16), (16, 16), (16, 12)]
     assert np.all(pol.obs_std > 0)
 
