@@ -347,9 +347,13 @@ class Loop:
         return cid
 
     async def tried_axes(self, agent: Agent) -> set[str]:
+        """Axes this arm's cards of the stream already changed (the other arm's lineage stays unseen:
+        the arms are independent runs, even when they share a lab)."""
         page = await agent.call("cardstore", "card_list", stream=self.cfg.stream, limit=500)
         tried = set()
         for item in page["items"]:
+            if item.get("arm") != self.cfg.arm:
+                continue
             card = await agent.call("cardstore", "card_get", card_id=item["card_id"])
             if card.get("design"):
                 tried.add(card["design"]["axis"]["name"])

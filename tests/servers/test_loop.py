@@ -28,6 +28,8 @@ def test_demo_in_both_arms_then_trace(tmp_path):
     store = open_lab_store(lab)
     cards = [c for c in store.list_cards(stream="pil-control").items if c.card_id != "pil-control-anchor"]
     assert [c.arm for c in cards] == ["with-kkanbu", "without-kkanbu"]
+    # the arms are independent runs: the second does not skip the axis the first one tried
+    assert len({store.get(c.card_id).design.axis.name for c in cards}) == 1
     for summary in cards:
         card = store.get(summary.card_id)
         assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
