@@ -7,6 +7,7 @@ import json
 import pytest
 
 from cards.lab import open_lab_store
+from servers.loop import AXES
 from tests.servers.support import nodrift_cli
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
@@ -28,8 +29,9 @@ def test_demo_in_both_arms_then_trace(tmp_path):
     store = open_lab_store(lab)
     cards = [c for c in store.list_cards(stream="pil-control").items if c.card_id != "pil-control-anchor"]
     assert [c.arm for c in cards] == ["with-kkanbu", "without-kkanbu"]
-    # the arms are independent runs: the second does not skip the axis the first one tried
-    assert len({store.get(c.card_id).design.axis.name for c in cards}) == 1
+    # the arms are independent runs: without advice, the second arm's first card takes the first
+    # candidate axis even though the first arm's card may have tried it already
+    assert store.get(cards[1].card_id).design.axis.name == AXES["pil-control"][0][0]
     for summary in cards:
         card = store.get(summary.card_id)
         assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
