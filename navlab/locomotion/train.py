@@ -46,6 +46,8 @@ from navlab.locomotion.joystick import JoystickConfig, JoystickEnv, JoystickStat
 from navlab.losses import gae, ppo_loss
 from navlab.nets import gaussian_entropy, gaussian_log_prob, mlp_apply, mlp_init, normalize
 from navlab.struct import pytree_dataclass
+from navlab.train.common import minibatch_epochs
+from navlab.train.errors import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)
@@ -78,10 +80,10 @@ class LocoPPOConfig:
     def validate(self) -> "LocoPPOConfig":
         n = self.num_envs * self.unroll_length
         if self.num_envs < 1 or self.unroll_length < 1 or self.iterations_per_chunk < 1:
-            raise ValueError(f"num_envs {self.num_envs}, unroll_length {self.unroll_length} and "
+            raise ConfigError(f"num_envs {self.num_envs}, unroll_length {self.unroll_length} and "
                              f"iterations_per_chunk {self.iterations_per_chunk} must be positive")
         if n % self.num_minibatches:
-            raise ValueError(f"num_envs × unroll_length = {n} must be divisible by num_minibatches "
+            raise ConfigError(f"num_envs × unroll_length = {n} must be divisible by num_minibatches "
                              f"{self.num_minibatches}")
         return self
 
@@ -202,7 +204,6 @@ class LocoTrainer:
         flat = {"obs": roll["obs"], "critic_obs": roll["critic_obs"], "action": roll["action"],
                 "log_prob": roll["log_prob"], "value": roll["value"], "advantage": adv, "target": target}
         flat = {k: v.reshape(n, *v.shape[2:]) for k, v in flat.items()}
-        mb_size = n // c.num_minibatches
 
         def loss_fn(p, mb):
             mean = actor_mean(p["policy"], normalize(a_stats, mb["obs"]))
@@ -214,19 +215,9 @@ class LocoTrainer:
                             clip_eps=c.clip_eps, value_coef=c.value_coef, entropy_coef=c.entropy_coef,
                             normalize_advantages=True, clip_value=False)
 
-        def minibatch(carry, mb):
-            p, opt = carry
-            (loss, m), g = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
-            upd, opt = self.optimizer.update(g, opt, p)
-            return (optax.apply_updates(p, upd), opt), {"loss": loss, **m}
-
-        def epoch(carry, k):
-            perm = jax.random.permutation(k, n)
-            mbs = {kk: v[perm].reshape(c.num_minibatches, mb_size, *v.shape[1:]) for kk, v in flat.items()}
-            return jax.lax.scan(minibatch, carry, mbs)
-
-        (params, opt_state), lm = jax.lax.scan(epoch, (params, ts.opt_state),
-                                               jax.random.split(k_upd, c.update_epochs))
+        params, opt_state, lm = minibatch_epochs(loss_fn, self.optimizer, params, ts.opt_state, flat,
+                                                 epochs=c.update_epochs, num_minibatches=c.num_minibatches,
+                                                 key=k_upd)
         metrics = {k: jnp.mean(v) for k, v in roll["metrics"].items()}
         metrics.update({k: jnp.mean(v) for k, v in lm.items()})
         metrics["reward"] = jnp.mean(roll["raw_reward"])

@@ -92,6 +92,29 @@ def make_optimizer(learning_rate: float, warmup_steps: int, total_steps: int,
     return optax.chain(optax.clip_by_global_norm(grad_clip), adam) if grad_clip else adam
 
 
+def minibatch_epochs(loss_fn: Callable, optimizer: optax.GradientTransformation, params: Any, opt_state: Any,
+                     data: Mapping[str, jax.Array], *, epochs: int, num_minibatches: int, key: jax.Array):
+    """``epochs`` passes over ``data`` ({name: [n, ...]}) in freshly shuffled minibatches, one
+    optimizer step per minibatch (PPO's update). ``loss_fn(params, minibatch) -> (loss, metrics)``.
+    Returns (params, opt_state, metrics {"loss", ...: [epochs, num_minibatches]})."""
+    n = next(iter(data.values())).shape[0]
+    mb_size = n // num_minibatches
+
+    def minibatch_step(carry, mb):
+        p, opt = carry
+        (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(p, mb)
+        upd, opt = optimizer.update(grads, opt, p)
+        return (optax.apply_updates(p, upd), opt), {"loss": loss, **m}
+
+    def epoch(carry, k):
+        perm = jax.random.permutation(k, n)
+        mbs = {kk: v[perm].reshape(num_minibatches, mb_size, *v.shape[1:]) for kk, v in data.items()}
+        return jax.lax.scan(minibatch_step, carry, mbs)
+
+    (params, opt_state), metrics = jax.lax.scan(epoch, (params, opt_state), jax.random.split(key, epochs))
+    return params, opt_state, metrics
+
+
 # --------------------------------------------------------------------------- loop hyperparameters
 
 

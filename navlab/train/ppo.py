@@ -36,7 +36,8 @@ from navlab.env import COLLISION, FALL, RUNNING, SUCCESS, NavEnv, to_body_frame
 from navlab.losses import gae, ppo_loss
 from navlab.nets import (OBS_DIM, NetworkSpec, clip_command, gaussian_entropy, gaussian_log_prob,
                          make_network, normalize, normalizer_identity, unit_to_command)
-from navlab.train.common import LoopConfig, Trainer, make_optimizer, make_pure_train, pytree_dataclass
+from navlab.train.common import (LoopConfig, Trainer, make_optimizer, make_pure_train, minibatch_epochs,
+                                 pytree_dataclass)
 from navlab.train.errors import ConfigError
 
 KIND = "ppo"
@@ -279,24 +280,11 @@ def make_learner(config: PPOConfig) -> PPOLearner:
                 "log_prob": rollout.log_prob, "value": rollout.value, "advantage": adv, "target": target}
         n = rollout.reward.size
         flat = {k: v.reshape(n, *v.shape[2:]) for k, v in flat.items()}
-        mb_size = n // config.num_minibatches
-
-        def minibatch_step(carry, mb):
-            trainable, opt_state = carry
-            (loss, m), grads = jax.value_and_grad(loss_fn, has_aux=True)(trainable, state.params["obs_norm"], mb)
-            upd, opt_state = optimizer.update(grads, opt_state, trainable)
-            trainable = jax.tree_util.tree_map(lambda p, u: p + u, trainable, upd)
-            return (trainable, opt_state), {"loss": loss, **m}
-
-        def epoch(carry, k):
-            # 2. shuffle, split into minibatches, one gradient step per minibatch
-            perm = jax.random.permutation(k, n)
-            mbs = {kk: v[perm].reshape(config.num_minibatches, mb_size, *v.shape[1:]) for kk, v in flat.items()}
-            return jax.lax.scan(minibatch_step, carry, mbs)
-
+        # 2. update_epochs passes of shuffled minibatches, one gradient step each
         trainable = {"policy": state.params["policy"], "value": state.params["value"]}
-        (trainable, opt_state), metrics = jax.lax.scan(
-            epoch, (trainable, state.opt_state), jax.random.split(key, config.update_epochs))
+        trainable, opt_state, metrics = minibatch_epochs(
+            lambda t, mb: loss_fn(t, state.params["obs_norm"], mb), optimizer, trainable, state.opt_state, flat,
+            epochs=config.update_epochs, num_minibatches=config.num_minibatches, key=key)
         new = state.replace(params={**state.params, **trainable}, opt_state=opt_state,
                             step=state.step + config.update_epochs * config.num_minibatches)
         return new, jax.tree_util.tree_map(jnp.mean, metrics)
