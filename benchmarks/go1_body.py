@@ -25,9 +25,8 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[1]))
 sys.path.insert(0, str(Path(__file__).resolve().parent))
 
-import jax
 import jax.numpy as jnp
-from navlab_bench import write as _write
+from navlab_bench import time_random_rollout, write as _write
 
 
 def write(name: str, data: dict, out: Path, gpu: bool) -> None:
@@ -54,31 +53,11 @@ def bench_throughput(args, body_config) -> dict:
     rows = []
     for dens in args.densities:
         env = make_env(default_config().replace(body="go1", density=dens), body_config=body_config)
-        lo, hi = env.cmd_low, env.cmd_high
         for b in args.batches:
             steps = args.steps
-
-            def run(s, key):
-                def body(s, k):
-                    a = jax.random.uniform(k, (b, 3), minval=lo, maxval=hi)
-                    return jax.vmap(env.step)(s, a), None
-                s, _ = jax.lax.scan(body, s, jax.random.split(key, steps))
-                return s
-
-            s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), b))
-            t = time.time()
-            compiled = jax.jit(run).lower(s, jax.random.PRNGKey(1)).compile()
-            compile_s = time.time() - t
-            s = compiled(s, jax.random.PRNGKey(1))
-            s.obs.block_until_ready()
-            best = 1e9
-            for r in range(args.reps):
-                t = time.time()
-                s = compiled(s, jax.random.PRNGKey(2 + r))
-                s.obs.block_until_ready()
-                best = min(best, time.time() - t)
+            s, rate, compile_s = time_random_rollout(env, b, steps, args.reps)
             row = {"density": dens, "batch": b, "steps": steps, "compile_s": round(compile_s, 2),
-                   "control_steps_per_s": b * steps / best, "physics_steps_per_s": 5 * b * steps / best,
+                   "control_steps_per_s": rate, "physics_steps_per_s": 5 * rate,
                    "finite_obs": bool(jnp.all(jnp.isfinite(s.obs))),
                    "fell_share": float(jnp.mean(s.outcome == 4))}
             rows.append(row)

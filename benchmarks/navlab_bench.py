@@ -38,31 +38,45 @@ def write(name: str, data: dict, out: Path, gpu: bool, prefix: str = "navlab") -
     print(f"-> {p}", flush=True)
 
 
+def time_random_rollout(env, batch: int, steps: int, reps: int):
+    """Compile and time ``steps`` vmapped env steps of uniformly random commands on ``batch`` envs.
+    Returns (final state, best env-steps/s over ``reps`` warm calls, compile seconds)."""
+    lo, hi = env.cmd_low, env.cmd_high
+
+    def run(s, key):
+        def body(s, k):
+            a = jax.random.uniform(k, (batch, 3), minval=lo, maxval=hi)
+            return jax.vmap(env.step)(s, a), None
+        s, _ = jax.lax.scan(body, s, jax.random.split(key, steps))
+        return s
+
+    s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), batch))
+    t = time.time()
+    compiled = jax.jit(run).lower(s, jax.random.PRNGKey(1)).compile()
+    compile_s = time.time() - t
+    s = compiled(s, jax.random.PRNGKey(1))
+    s.obs.block_until_ready()
+    best = 1e9
+    for r in range(reps):
+        t = time.time()
+        s = compiled(s, jax.random.PRNGKey(2 + r))
+        s.obs.block_until_ready()
+        best = min(best, time.time() - t)
+    return s, batch * steps / best, compile_s
+
+
 def bench_throughput(batches, densities, steps=100, reps=3) -> dict:
     from navlab import make_env
     from navlab.config import default_config
     rows = []
     for dens in densities:
         env = make_env(default_config().replace(density=dens))
-        lo, hi = env.cmd_low, env.cmd_high
         for b in batches:
-            def run(s, key):
-                def body(s, k):
-                    a = jax.random.uniform(k, (b, 3), minval=lo, maxval=hi)
-                    return jax.vmap(env.step)(s, a), None
-                s, _ = jax.lax.scan(body, s, jax.random.split(key, steps))
-                return s
-            run = jax.jit(run)
-            s = jax.jit(jax.vmap(env.reset))(jax.random.split(jax.random.PRNGKey(0), b))
-            t = time.time(); s = run(s, jax.random.PRNGKey(1)); s.obs.block_until_ready(); comp = time.time() - t
-            best = 1e9
-            for r in range(reps):
-                t = time.time(); s = run(s, jax.random.PRNGKey(2 + r)); s.obs.block_until_ready()
-                best = min(best, time.time() - t)
+            _, rate, comp = time_random_rollout(env, b, steps, reps)
             rows.append({"density": dens, "batch": b, "max_trees": env.config.n_trees_padded,
-                         "steps_per_s": b * steps / best, "compile_s": comp})
+                         "steps_per_s": rate, "compile_s": comp})
             print(f"throughput  density {dens:.2f}  batch {b:6d}  trees {env.config.n_trees_padded:4d}  "
-                  f"{b * steps / best / 1e6:8.3f} M env-steps/s  (compile {comp:.1f}s)", flush=True)
+                  f"{rate / 1e6:8.3f} M env-steps/s  (compile {comp:.1f}s)", flush=True)
     return {"rows": rows}
 
 
