@@ -40,7 +40,19 @@ def test_invalid_config_change_writes_nothing(ws):
         ws.set_config("pil-b1", {"seeds": []})
     with pytest.raises(WorkspaceError, match="paradigm"):
         ws.set_config("pil-b1", {"paradigm": "telepathy"})
+    with pytest.raises(WorkspaceError, match="action_noise .* must be three stds"):
+        ws.set_config("pil-b1", {"dataset.action_noise": [0.3, -1.0, 0.5]})
+    with pytest.raises(WorkspaceError, match="history"):
+        ws.set_config("pil-b1", {"network.history": 5})
     assert ws.content_hash("pil-b1") == before
+
+
+def test_data_noise_and_history_are_free_choices(ws):
+    """The anchor's DART noise and the action-history length are free axes: changing them passes."""
+    assert ws.config("pil-b1").dataset.action_noise == (0.3, 0.0, 0.5)
+    ws.set_config("pil-b1", {"dataset.action_noise": [0.6, 0.2, 1.0], "network.history": 1})
+    assert {d.key for d in ws.diff("pil-b1")} == {"dataset.action_noise", "network.history"}
+    assert envelope(ws).passed
 
 
 @pytest.mark.parametrize("path", ["../escape.py", "/etc/passwd", "plugins/../../x.py", ""])
