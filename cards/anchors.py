@@ -21,7 +21,8 @@ from typing import Literal, Protocol, runtime_checkable
 
 from pydantic import BaseModel, ConfigDict
 
-from cards.db import GENESIS, canonical_json
+from cards.db import GENESIS
+from sqlstore import canonical_json
 
 AnchorKind = Literal["stream_anchor", "freeze", "results", "register"]
 

@@ -1,4 +1,4 @@
-"""SQLite layer: connection, named append-only migrations, append-only events with a hash chain.
+"""The card store's schema and its event chain, on sqlstore (connection, transactions, migrations).
 
 Events table: one row per event, `(subject, n)` unique, n counting 1, 2, ... per subject (a card id
 or `stream:<name>`). `hash = sha256(prev_hash_hex || canonical_json(body))` with
@@ -14,97 +14,84 @@ from __future__ import annotations
 import hashlib
 import json
 import sqlite3
-from collections.abc import Callable, Iterator
-from contextlib import contextmanager
+from contextlib import AbstractContextManager
 from pathlib import Path
-from typing import Any
 
-import sqlite_utils
-
+import sqlstore
 from cards.errors import InvalidInput, StoreBusy
+from cards.projection import CARD_COLUMNS, cache_columns
 from cards.validate import MAX_EVENT_BYTES
+from sqlstore import canonical_json
 
 GENESIS = "0" * 64
 TRIGGERS = ("events_no_update", "events_no_delete")
 
 
-def _backfill_card_columns(conn: sqlite3.Connection) -> None:
+def _backfill_card_columns(db: sqlstore.Database) -> None:
     """Fill the 0004 columns of cards cached before them, from their cached state (verdicts are left
     uncached: reads compute them until the card's next event)."""
-    from cards.projection import CARD_COLUMNS, cache_columns
-
     sets = ", ".join(f"{c} = ?" for c in CARD_COLUMNS)
-    for card_id, state in conn.execute("SELECT card_id, state FROM cards").fetchall():
+    for card_id, state in db.conn.execute("SELECT card_id, state FROM cards").fetchall():
         cols = cache_columns(json.loads(state))
-        conn.execute(f"UPDATE cards SET {sets} WHERE card_id = ?", (*(cols[c] for c in CARD_COLUMNS), card_id))
+        db.conn.execute(f"UPDATE cards SET {sets} WHERE card_id = ?", (*(cols[c] for c in CARD_COLUMNS), card_id))
 
 
-MIGRATIONS: list[tuple[str, list[str | Callable[[sqlite3.Connection], None]]]] = [
-    (
+SCHEMA = sqlstore.Migrations(
+    "cards",
+    sqlstore.Migration(
         "0001_events",
-        [
-            """CREATE TABLE events (
-                seq INTEGER PRIMARY KEY AUTOINCREMENT,
-                subject TEXT NOT NULL,
-                n INTEGER NOT NULL,
-                kind TEXT NOT NULL,
-                at TEXT NOT NULL,
-                payload TEXT NOT NULL,
-                prev_hash TEXT NOT NULL,
-                hash TEXT NOT NULL,
-                UNIQUE (subject, n)
-            )""",
-            """CREATE TRIGGER events_no_update BEFORE UPDATE ON events
-               BEGIN SELECT RAISE(ABORT, 'events are append-only: UPDATE refused'); END""",
-            """CREATE TRIGGER events_no_delete BEFORE DELETE ON events
-               BEGIN SELECT RAISE(ABORT, 'events are append-only: DELETE refused'); END""",
-        ],
+        """CREATE TABLE events (
+            seq INTEGER PRIMARY KEY AUTOINCREMENT,
+            subject TEXT NOT NULL,
+            n INTEGER NOT NULL,
+            kind TEXT NOT NULL,
+            at TEXT NOT NULL,
+            payload TEXT NOT NULL,
+            prev_hash TEXT NOT NULL,
+            hash TEXT NOT NULL,
+            UNIQUE (subject, n)
+        )""",
+        """CREATE TRIGGER events_no_update BEFORE UPDATE ON events
+           BEGIN SELECT RAISE(ABORT, 'events are append-only: UPDATE refused'); END""",
+        """CREATE TRIGGER events_no_delete BEFORE DELETE ON events
+           BEGIN SELECT RAISE(ABORT, 'events are append-only: DELETE refused'); END""",
     ),
-    (
+    sqlstore.Migration(
         "0002_caches",
-        [
-            """CREATE TABLE streams (
-                name TEXT PRIMARY KEY, paradigm TEXT NOT NULL, anchor TEXT,
-                created_at TEXT NOT NULL, head_n INTEGER NOT NULL, head_hash TEXT NOT NULL
-            )""",
-            """CREATE TABLE cards (
-                card_id TEXT PRIMARY KEY, stream TEXT NOT NULL, batch INTEGER NOT NULL,
-                arm TEXT NOT NULL, title TEXT NOT NULL, parent TEXT NOT NULL, stage TEXT NOT NULL,
-                head_n INTEGER NOT NULL, head_hash TEXT NOT NULL,
-                created_at TEXT NOT NULL, updated_at TEXT NOT NULL,
-                state TEXT NOT NULL
-            )""",
-            "CREATE INDEX cards_stream ON cards (stream, batch)",
-            "CREATE INDEX cards_stage ON cards (stage)",
-        ],
+        """CREATE TABLE streams (
+            name TEXT PRIMARY KEY, paradigm TEXT NOT NULL, anchor TEXT,
+            created_at TEXT NOT NULL, head_n INTEGER NOT NULL, head_hash TEXT NOT NULL
+        )""",
+        """CREATE TABLE cards (
+            card_id TEXT PRIMARY KEY, stream TEXT NOT NULL, batch INTEGER NOT NULL,
+            arm TEXT NOT NULL, title TEXT NOT NULL, parent TEXT NOT NULL, stage TEXT NOT NULL,
+            head_n INTEGER NOT NULL, head_hash TEXT NOT NULL,
+            created_at TEXT NOT NULL, updated_at TEXT NOT NULL,
+            state TEXT NOT NULL
+        )""",
+        "CREATE INDEX cards_stream ON cards (stream, batch)",
+        "CREATE INDEX cards_stage ON cards (stage)",
     ),
-    (
+    sqlstore.Migration(
         "0003_search",
-        ["CREATE VIRTUAL TABLE search USING fts5(subject UNINDEXED, kind UNINDEXED, n UNINDEXED, body)"],
+        "CREATE VIRTUAL TABLE search USING fts5(subject UNINDEXED, kind UNINDEXED, n UNINDEXED, body)",
     ),
-    (
+    sqlstore.Migration(
         "0004_card_columns",
-        [
-            "ALTER TABLE cards ADD COLUMN axis TEXT",
-            "ALTER TABLE cards ADD COLUMN clause TEXT",
-            "ALTER TABLE cards ADD COLUMN n_seeds INTEGER NOT NULL DEFAULT 0",
-            "ALTER TABLE cards ADD COLUMN composite_mean REAL",
-            "ALTER TABLE cards ADD COLUMN composite_std REAL",
-            "ALTER TABLE cards ADD COLUMN ci_low REAL",
-            "ALTER TABLE cards ADD COLUMN ci_high REAL",
-            "ALTER TABLE cards ADD COLUMN verdict_inputs TEXT NOT NULL DEFAULT '{}'",
-            "ALTER TABLE cards ADD COLUMN verdict TEXT",
-            "ALTER TABLE cards ADD COLUMN verdict_reference REAL",
-            _backfill_card_columns,
-        ],
+        "ALTER TABLE cards ADD COLUMN axis TEXT",
+        "ALTER TABLE cards ADD COLUMN clause TEXT",
+        "ALTER TABLE cards ADD COLUMN n_seeds INTEGER NOT NULL DEFAULT 0",
+        "ALTER TABLE cards ADD COLUMN composite_mean REAL",
+        "ALTER TABLE cards ADD COLUMN composite_std REAL",
+        "ALTER TABLE cards ADD COLUMN ci_low REAL",
+        "ALTER TABLE cards ADD COLUMN ci_high REAL",
+        "ALTER TABLE cards ADD COLUMN verdict_inputs TEXT NOT NULL DEFAULT '{}'",
+        "ALTER TABLE cards ADD COLUMN verdict TEXT",
+        "ALTER TABLE cards ADD COLUMN verdict_reference REAL",
+        _backfill_card_columns,
     ),
-]
-"""Named migrations in order; a step is SQL text or a function of the connection (run in the same transaction)."""
-
-
-def canonical_json(value: Any) -> str:
-    """Deterministic JSON: sorted keys, no spaces, UTF-8 kept, NaN refused."""
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False, allow_nan=False)
+)
+"""The card store's named migrations, in order (never edit one that shipped; add the next)."""
 
 
 def event_hash(prev_hash: str, subject: str, n: int, kind: str, at: str, payload: dict) -> str:
@@ -113,56 +100,16 @@ def event_hash(prev_hash: str, subject: str, n: int, kind: str, at: str, payload
     return hashlib.sha256(prev_hash.encode("ascii") + body.encode("utf-8")).hexdigest()
 
 
-def connect(path: str | Path, busy_timeout_s: float = 60.0) -> sqlite_utils.Database:
-    """Open (creating if needed) the store file, or ':memory:'; WAL mode, autocommit (we BEGIN ourselves)."""
-    conn = sqlite3.connect(str(path), timeout=busy_timeout_s, isolation_level=None, check_same_thread=False)
-    conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
-    if str(path) != ":memory:":
-        conn.execute("PRAGMA journal_mode = WAL")
-        conn.execute("PRAGMA synchronous = NORMAL")
-    conn.execute("PRAGMA foreign_keys = ON")
-    db = sqlite_utils.Database(conn)
-    migrate(db)
+def connect(path: str | Path, busy_timeout_s: float = 60.0) -> sqlstore.Database:
+    """Open (creating if needed) the store file, or ':memory:', and bring its schema up to date."""
+    db = sqlstore.connect(path, busy_timeout_s=busy_timeout_s, what="the card store", busy_error=StoreBusy)
+    SCHEMA.apply(db)
     return db
 
 
-@contextmanager
-def transaction(db: sqlite_utils.Database) -> Iterator[sqlite3.Connection]:
-    """BEGIN IMMEDIATE … COMMIT (ROLLBACK on any exception); concurrent writers wait up to the busy timeout."""
-    conn = db.conn
-    try:
-        conn.execute("BEGIN IMMEDIATE")
-    except sqlite3.OperationalError as exc:
-        raise StoreBusy(f"the card store stayed locked past the busy timeout ({exc}); retry the call") from None
-    try:
-        yield conn
-    except BaseException:
-        conn.execute("ROLLBACK")
-        raise
-    else:
-        try:
-            conn.execute("COMMIT")
-        except sqlite3.OperationalError as exc:
-            conn.execute("ROLLBACK")
-            raise StoreBusy(f"commit failed ({exc}); retry the call") from None
-
-
-def migrate(db: sqlite_utils.Database) -> list[str]:
-    """Apply missing named migrations in order, each recorded in `migrations`; returns those applied."""
-    conn = db.conn
-    conn.execute("CREATE TABLE IF NOT EXISTS migrations (name TEXT PRIMARY KEY, applied_at TEXT NOT NULL)")
-    applied_now = []
-    with transaction(db):
-        done = {row[0] for row in conn.execute("SELECT name FROM migrations")}
-        for name, statements in MIGRATIONS:
-            if name in done:
-                continue
-            for step in statements:
-                step(conn) if callable(step) else conn.execute(step)
-            conn.execute("INSERT INTO migrations (name, applied_at) VALUES (?, datetime('now'))", (name,))
-            applied_now.append(name)
-    return applied_now
-
+def transaction(db: sqlstore.Database) -> AbstractContextManager[sqlite3.Connection]:
+    """One write (``BEGIN IMMEDIATE``, a savepoint when nested); raises StoreBusy past the busy timeout."""
+    return db.transaction()
 
 def head(conn: sqlite3.Connection, subject: str) -> tuple[int, str]:
     """(n, hash) of a subject's latest event, or (0, GENESIS)."""

@@ -17,13 +17,13 @@ from functools import lru_cache
 
 import numpy as np
 
-from cards.db import canonical_json
 from cards.models import (
     AnalysisRound, Amendment, Card, DensityOutcome, Design, Expectation, FalsificationClause, Header, Interval, Launch,
     MetricSummary, Motivation, Note, Provenance, Register, Results, SeedRecord, Statistics, VerdictReport,
 )
 from cards.stats import DENSITIES, DEFAULT_RESAMPLES, DEFAULT_SEED, composite, summarize, t_interval
 from cards.verdict import metric_name, seed_metric_values
+from sqlstore import canonical_json
 
 PLANNING_PARTS = ("motivation", "design", "expectation")
 

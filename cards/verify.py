@@ -22,6 +22,7 @@ from cards.models import VerifyProblem, VerifyReport
 from cards.projection import (
     CARD_COLUMNS, cache_columns, clause_of, finalize, fold, new_state, planning_hash, planning_parts, verdict_inputs,
 )
+from sqlstore import canonical_json
 
 ANCHORED = {"stream_anchor_set": "stream_anchor", "frozen": "freeze", "results_recorded": "results", "registered": "register"}
 
@@ -127,7 +128,7 @@ def _check_card(store, card_id: str, events: list[dict], problem) -> None:
     if not events:
         problem(card_id, None, "cache_mismatch", "card is cached but has no events")
         return
-    if dbm.canonical_json(state) != dbm.canonical_json(json.loads(cached)) or stage != state["stage"]:
+    if canonical_json(state) != canonical_json(json.loads(cached)) or stage != state["stage"]:
         problem(card_id, None, "cache_mismatch", "cached card state differs from a replay of its events")
     want = cache_columns(state)
     for name, value in zip(CARD_COLUMNS, row[6:]):
