@@ -13,12 +13,13 @@ import datetime as _dt
 from dataclasses import dataclass
 from typing import TYPE_CHECKING, Any
 
+from sqlstore import canonical_json
+
 from . import validate as V
 from .llm import (DeterministicGenerator, GenerationRequest, arun_chain, as_generators,
                   extract_json, run_chain, text_value, unit_value)
 from .models import AnswerResult, ContextBundle, ContextNode
 from .retrieval import FORMAT, retrieve, term_hits
-from .store import canonical_json
 
 if TYPE_CHECKING:
     from .profile import Profile

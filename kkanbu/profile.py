@@ -14,13 +14,15 @@ from collections import Counter
 from collections.abc import Iterator, Sequence
 from typing import TYPE_CHECKING, Any
 
+from sqlstore import canonical_json
+
 from . import validate as V
 from .errors import (CrossProfileEdgeError, FrozenProfileError, InvalidInputError, NodeStatusError,
                      UnknownNodeError, UnknownSessionError)
 from .graph import graph_for
 from .models import (CorrectResult, Edge, EdgeSpec, LearnResult, Node, NodeEvent, NodeHistory,
                      NodeSpec, ProfileInfo, ProposalResult, RatifyResult, SessionInfo, StatusResult)
-from .store import EDGE_COLS, NODE_COLS, canonical_json, row_to_edge, row_to_node
+from .store import EDGE_COLS, NODE_COLS, row_to_edge, row_to_node
 
 if TYPE_CHECKING:
     from .store import KkanbuStore

@@ -8,17 +8,17 @@ is how the in-process graph cache notices writes made by another process.
 
 from __future__ import annotations
 
-import contextlib
 import datetime as _dt
 import hashlib
 import json
 import sqlite3
-import threading
-from collections.abc import Callable, Iterator
+from collections.abc import Callable
+from contextlib import AbstractContextManager
 from pathlib import Path
 from typing import Any
 
-import sqlite_utils
+import sqlstore
+from sqlstore import canonical_json
 
 from . import validate as V
 from .errors import (KkanbuError, ProfileExistsError, SnapshotIntegrityError, UnknownProfileError,
@@ -34,12 +34,8 @@ def utc_now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="microseconds")
 
 
-def canonical_json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
-
-
 # --- migrations (named, append-only) ------------------------------------------------------------
-def _m001_schema(db: sqlite_utils.Database) -> None:
+def _m001_tables(db: sqlstore.Database) -> None:
     db["profiles"].create({"name": str, "created_at": str, "frozen": int, "snapshot_hash": str,
                            "origin": str, "revision": int, "next_node": int, "next_edge": int},
                           pk="name", not_null={"created_at"},
@@ -75,34 +71,34 @@ def _m001_schema(db: sqlite_utils.Database) -> None:
     db["ledger"].create_index(["profile", "id"])
     db["snapshots"].create({"hash": str, "profile": str, "name": str, "created_at": str,
                             "node_count": int, "edge_count": int, "payload": str}, pk="hash")
-    # the ledger and snapshots are append-only; frozen profiles' nodes and edges are immutable
-    db.executescript("""
-    CREATE TRIGGER ledger_no_update BEFORE UPDATE ON ledger
-      BEGIN SELECT RAISE(ABORT, 'kkanbu ledger is append-only'); END;
-    CREATE TRIGGER ledger_no_delete BEFORE DELETE ON ledger
-      BEGIN SELECT RAISE(ABORT, 'kkanbu ledger is append-only'); END;
-    CREATE TRIGGER snapshots_no_update BEFORE UPDATE ON snapshots
-      BEGIN SELECT RAISE(ABORT, 'kkanbu snapshots are immutable'); END;
-    CREATE TRIGGER snapshots_no_delete BEFORE DELETE ON snapshots
-      BEGIN SELECT RAISE(ABORT, 'kkanbu snapshots are immutable'); END;
-    CREATE TRIGGER frozen_nodes_insert BEFORE INSERT ON nodes
-      WHEN (SELECT frozen FROM profiles WHERE name = NEW.profile) = 1
-      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END;
-    CREATE TRIGGER frozen_nodes_update BEFORE UPDATE ON nodes
-      WHEN (SELECT frozen FROM profiles WHERE name = OLD.profile) = 1
-      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END;
-    CREATE TRIGGER frozen_edges_insert BEFORE INSERT ON edges
-      WHEN (SELECT frozen FROM profiles WHERE name = NEW.profile) = 1
-      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END;
-    CREATE TRIGGER frozen_edges_update BEFORE UPDATE ON edges
-      WHEN (SELECT frozen FROM profiles WHERE name = OLD.profile) = 1
-      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END;
-    """)
 
 
-MIGRATIONS: tuple[tuple[str, Callable[[sqlite_utils.Database], None]], ...] = (
-    ("001_schema", _m001_schema),
+# The ledger and snapshots are append-only; frozen profiles' nodes and edges are immutable.
+_TRIGGERS = (
+    """CREATE TRIGGER ledger_no_update BEFORE UPDATE ON ledger
+      BEGIN SELECT RAISE(ABORT, 'kkanbu ledger is append-only'); END""",
+    """CREATE TRIGGER ledger_no_delete BEFORE DELETE ON ledger
+      BEGIN SELECT RAISE(ABORT, 'kkanbu ledger is append-only'); END""",
+    """CREATE TRIGGER snapshots_no_update BEFORE UPDATE ON snapshots
+      BEGIN SELECT RAISE(ABORT, 'kkanbu snapshots are immutable'); END""",
+    """CREATE TRIGGER snapshots_no_delete BEFORE DELETE ON snapshots
+      BEGIN SELECT RAISE(ABORT, 'kkanbu snapshots are immutable'); END""",
+    """CREATE TRIGGER frozen_nodes_insert BEFORE INSERT ON nodes
+      WHEN (SELECT frozen FROM profiles WHERE name = NEW.profile) = 1
+      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END""",
+    """CREATE TRIGGER frozen_nodes_update BEFORE UPDATE ON nodes
+      WHEN (SELECT frozen FROM profiles WHERE name = OLD.profile) = 1
+      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END""",
+    """CREATE TRIGGER frozen_edges_insert BEFORE INSERT ON edges
+      WHEN (SELECT frozen FROM profiles WHERE name = NEW.profile) = 1
+      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END""",
+    """CREATE TRIGGER frozen_edges_update BEFORE UPDATE ON edges
+      WHEN (SELECT frozen FROM profiles WHERE name = OLD.profile) = 1
+      BEGIN SELECT RAISE(ABORT, 'kkanbu frozen profile is read-only'); END""",
 )
+
+SCHEMA = sqlstore.Migrations("kkanbu", sqlstore.Migration("001_schema", _m001_tables, *_TRIGGERS))
+"""kkanbu's named migrations, in order (never edit one that shipped; add the next)."""
 
 
 # --- row conversion -----------------------------------------------------------------------------
@@ -138,54 +134,19 @@ class KkanbuStore:
         self.config = config or KkanbuConfig()
         if self.path != ":memory:":
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
-        self.conn = sqlite3.connect(self.path, isolation_level=None, check_same_thread=False,
-                                    timeout=busy_timeout_s)
-        self.conn.execute(f"PRAGMA busy_timeout = {int(busy_timeout_s * 1000)}")
-        if self.path != ":memory:":
-            self.conn.execute("PRAGMA journal_mode = WAL")
-        self.conn.execute("PRAGMA synchronous = NORMAL")
-        self._lock = threading.RLock()
-        self._depth = 0
+        self.db = sqlstore.connect(self.path, busy_timeout_s=busy_timeout_s, what=f"the kkanbu store {self.path}")
+        self.conn = self.db.conn
+        self._lock = self.db.lock  # kkanbu.graph holds it while it reads a consistent graph
         self._graphs: dict[str, Any] = {}
-        self.db = sqlite_utils.Database(self.conn)
-        self._migrate()
+        SCHEMA.apply(self.db)
 
     # --- plumbing ------------------------------------------------------------------------------
-    def _migrate(self) -> None:
-        with self.tx():
-            self.conn.execute("CREATE TABLE IF NOT EXISTS migrations (name TEXT PRIMARY KEY, "
-                              "applied_at TEXT NOT NULL)")
-            done = {r[0] for r in self.conn.execute("SELECT name FROM migrations")}
-            for name, fn in MIGRATIONS:
-                if name not in done:
-                    fn(self.db)
-                    self.conn.execute("INSERT INTO migrations VALUES (?, ?)", (name, self.clock()))
-
-    @contextlib.contextmanager
-    def tx(self) -> Iterator[sqlite3.Connection]:
-        """A write transaction (``BEGIN IMMEDIATE``); nested calls join the outer one."""
-        with self._lock:
-            if self._depth:
-                self._depth += 1
-                try:
-                    yield self.conn
-                finally:
-                    self._depth -= 1
-                return
-            self.conn.execute("BEGIN IMMEDIATE")
-            self._depth = 1
-            try:
-                yield self.conn
-            except BaseException:
-                self.conn.execute("ROLLBACK")
-                raise
-            else:
-                self.conn.execute("COMMIT")
-            finally:
-                self._depth = 0
+    def tx(self) -> AbstractContextManager[sqlite3.Connection]:
+        """A write transaction (``BEGIN IMMEDIATE``); a nested call is a savepoint inside the outer one."""
+        return self.db.transaction()
 
     def q(self, sql: str, params: tuple | list = ()) -> list[tuple]:
-        with self._lock:
+        with self.db.lock:
             return self.conn.execute(sql, params).fetchall()
 
     def close(self) -> None:
