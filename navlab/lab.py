@@ -32,6 +32,7 @@ from navlab.envelope import Check, EnvelopeReport, check
 from navlab.errors import NavlabError
 from navlab.jobs import Job, JobQueue
 from navlab.jobs.worker import PROJECT_ROOT
+from navlab.pins import Pins
 from navlab.review import ApprovalStatus, Review, ReviewBook
 from navlab.toolkit import Toolkit
 from navlab.workspace import ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
@@ -96,7 +97,7 @@ class NavLab:
         self.reviews = ReviewBook(self.root / "navlab.db")
         self.toolkit = Toolkit(self.root)
         self.cards = cards
-        self.queue.conn.execute("CREATE TABLE IF NOT EXISTS pins (name TEXT PRIMARY KEY, value TEXT NOT NULL)")
+        self.pins = Pins(self.root / "navlab.db")
 
     # -- workspaces ------------------------------------------------------------------------------
 
@@ -150,11 +151,7 @@ class NavLab:
 
     def pinned_eval_hash(self, current: str) -> str:
         """The lab pins the evaluation hash the first time it checks an envelope."""
-        row = self.queue.conn.execute("SELECT value FROM pins WHERE name = 'eval_hash'").fetchone()
-        if row is None:
-            self.queue.conn.execute("INSERT OR IGNORE INTO pins VALUES ('eval_hash', ?)", (current,))
-            return current
-        return row[0]
+        return self.pins.pin("eval_hash", current)
 
     def envelope(self, card_id: str) -> EnvelopeReport:
         current = _eval_hash()

@@ -3,7 +3,6 @@ workspace's content hash (configuration and plugin files); any later change void
 
 from __future__ import annotations
 
-import sqlite3
 import time
 from datetime import datetime, timezone
 from pathlib import Path
@@ -11,7 +10,19 @@ from typing import Literal
 
 from pydantic import BaseModel
 
+import sqlstore
 from navlab.errors import NavlabError
+
+# Labs from before sqlstore have the table without a record of it, hence IF NOT EXISTS in 0001.
+SCHEMA = sqlstore.Migrations(
+    "navlab.review",
+    sqlstore.Migration(
+        "0001_reviews",
+        "CREATE TABLE IF NOT EXISTS reviews (card_id TEXT NOT NULL, decision TEXT NOT NULL, "
+        "content_hash TEXT NOT NULL, notes TEXT NOT NULL, reviewer TEXT NOT NULL, at REAL NOT NULL)",
+    ),
+)
+"""The review book's named migrations in navlab.db, in order (never edit one that shipped; add the next)."""
 
 
 class ReviewError(NavlabError):
@@ -36,10 +47,9 @@ class ApprovalStatus(BaseModel):
 
 class ReviewBook:
     def __init__(self, db_path: str | Path):
-        self.conn = sqlite3.connect(db_path, timeout=60, isolation_level=None, check_same_thread=False)
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("CREATE TABLE IF NOT EXISTS reviews (card_id TEXT NOT NULL, decision TEXT NOT NULL, "
-                          "content_hash TEXT NOT NULL, notes TEXT NOT NULL, reviewer TEXT NOT NULL, at REAL NOT NULL)")
+        self.db = sqlstore.connect(db_path, busy_timeout_s=60, what=f"the review book {db_path}")
+        self.conn = self.db.conn
+        SCHEMA.apply(self.db)
 
     def record(self, card_id: str, decision: str, content_hash: str, notes: str, reviewer: str) -> Review:
         if not notes.strip():

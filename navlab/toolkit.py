@@ -26,27 +26,34 @@ from typing import Literal
 
 from pydantic import BaseModel, Field
 
+import sqlstore
 from navlab import components
 from navlab.errors import NavlabError
 from navlab.jobs.worker import PROJECT_ROOT
 from navlab.files import sha256_file
 
 NAME = re.compile(r"^[a-z][a-z0-9-]{0,47}$")
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS toolkit (
-    name TEXT PRIMARY KEY,
-    state TEXT NOT NULL,
-    description TEXT NOT NULL,
-    card_id TEXT NOT NULL,
-    source TEXT NOT NULL,
-    sha256 TEXT NOT NULL,
-    registers TEXT NOT NULL,
-    proposed_by TEXT NOT NULL,
-    proposed_at REAL NOT NULL,
-    promoted_by TEXT,
-    promoted_at REAL
+# Labs from before sqlstore have the table without a record of it, hence IF NOT EXISTS in 0001.
+SCHEMA = sqlstore.Migrations(
+    "navlab.toolkit",
+    sqlstore.Migration(
+        "0001_toolkit",
+        """CREATE TABLE IF NOT EXISTS toolkit (
+            name TEXT PRIMARY KEY,
+            state TEXT NOT NULL,
+            description TEXT NOT NULL,
+            card_id TEXT NOT NULL,
+            source TEXT NOT NULL,
+            sha256 TEXT NOT NULL,
+            registers TEXT NOT NULL,
+            proposed_by TEXT NOT NULL,
+            proposed_at REAL NOT NULL,
+            promoted_by TEXT,
+            promoted_at REAL
+        )""",
+    ),
 )
-"""
+"""The toolkit's named migrations in navlab.db, in order (never edit one that shipped; add the next)."""
 
 
 class ToolkitError(NavlabError):
@@ -78,12 +85,11 @@ class Toolkit:
     def __init__(self, lab_root: str | Path):
         self.root = Path(lab_root).resolve()
         self.dir = self.root / "toolkit"
-        self.conn = sqlite3.connect(self.root / "navlab.db", timeout=60, isolation_level=None,
-                                    check_same_thread=False)
+        self.db = sqlstore.connect(self.root / "navlab.db", busy_timeout_s=60,
+                                   what=f"the toolkit {self.root / 'navlab.db'}")
+        self.conn = self.db.conn
         self.conn.row_factory = sqlite3.Row
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA busy_timeout=60000")
-        self.conn.execute(_SCHEMA)
+        SCHEMA.apply(self.db)
 
     def path(self, name: str) -> Path:
         return self.dir / f"{name}.py"

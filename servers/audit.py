@@ -7,21 +7,20 @@ so on), so a lab's history travels with its data. ``nodrift audit`` reads them b
 from __future__ import annotations
 
 import hashlib
-import json
-import sqlite3
-import threading
 from collections.abc import Iterable
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Literal
 
-import sqlite_utils
 from pydantic import BaseModel
+
+import sqlstore
+from sqlstore import NotCanonical, canonical_json
 
 Outcome = Literal["ok", "error", "refused", "crash"]
 ARGS_LIMIT = 2000  # characters of the arguments kept verbatim; the digest covers all of them
 
-_SCHEMA = {
+_COLUMNS = {
     "id": int,
     "ts": str,
     "server": str,
@@ -58,26 +57,53 @@ class AuditRow(BaseModel):
     duration_ms: float
 
 
-def canonical_json(value: Any) -> str:
-    """Key-sorted, compact JSON: the form every digest in nodrift is taken over."""
-    return json.dumps(value, sort_keys=True, separators=(",", ":"), ensure_ascii=False, default=str)
-
-
 def digest(value: Any) -> str:
+    """sha256 of the canonical JSON of `value`, as hex."""
     return hashlib.sha256(canonical_json(value).encode()).hexdigest()
+
+
+def arguments_text(arguments: Any) -> str:
+    """The canonical JSON of a call's arguments; arguments JSON cannot hold (NaN from a lenient client)
+    are logged as their repr with the reason, since the log keeps every call, even a malformed one."""
+    try:
+        return canonical_json(arguments)
+    except NotCanonical as exc:
+        return canonical_json({"not_json": str(exc), "repr": repr(arguments)})
 
 
 def now_iso() -> str:
     return datetime.now(timezone.utc).isoformat(timespec="milliseconds")
 
 
-def connect(path: Path | str) -> sqlite_utils.Database:
-    """A WAL-mode connection that waits for writers instead of failing (shared by the stores)."""
-    conn = sqlite3.connect(str(path), timeout=30, check_same_thread=False, isolation_level=None)
-    db = sqlite_utils.Database(conn)
-    db.execute("PRAGMA journal_mode=WAL")
-    db.execute("PRAGMA busy_timeout=30000")
-    return db
+def _create_audit_log(db: sqlstore.Database) -> None:
+    db["audit_log"].create(_COLUMNS, pk="id", not_null={"ts", "server", "role", "tool", "outcome"},
+                           if_not_exists=True)
+    db["audit_log"].create_index(["ts"], if_not_exists=True)
+    db["audit_log"].create_index(["role", "tool"], if_not_exists=True)
+
+
+# Server files from before sqlstore have the table without a record of it, hence if_not_exists in 0001.
+SCHEMA = sqlstore.Migrations("servers.audit", sqlstore.Migration("0001_audit_log", _create_audit_log))
+"""The audit log's named migrations in each server's file, in order (never edit one that shipped; add the next)."""
+
+
+def _query(db: sqlstore.Database, *, role: str | None = None, tool: str | None = None, since: str | None = None,
+           outcome: str | None = None, limit: int = 1000) -> list[AuditRow]:
+    where, params = [], []
+    for column, value in (("role", role), ("tool", tool), ("outcome", outcome)):
+        if value:
+            where.append(f"{column} = ?")
+            params.append(value)
+    if since:
+        where.append("ts >= ?")
+        params.append(since)
+    sql = "select * from audit_log"
+    if where:
+        sql += " where " + " and ".join(where)
+    sql += " order by ts, id limit ?"
+    with db.lock:
+        rows = list(db.query(sql, [*params, limit]))
+    return [AuditRow(**row) for row in rows]
 
 
 class AuditLog:
@@ -85,12 +111,8 @@ class AuditLog:
 
     def __init__(self, path: Path | str):
         self.path = Path(path)
-        self._lock = threading.Lock()
-        self._db = connect(self.path)
-        if "audit_log" not in self._db.table_names():
-            self._db["audit_log"].create(_SCHEMA, pk="id", not_null={"ts", "server", "role", "tool", "outcome"})
-            self._db["audit_log"].create_index(["ts"])
-            self._db["audit_log"].create_index(["role", "tool"])
+        self._db = sqlstore.connect(self.path, busy_timeout_s=30, what=f"the audit log in {self.path}")
+        SCHEMA.apply(self._db)
 
     def record(
         self,
@@ -108,7 +130,7 @@ class AuditLog:
         error_id: str | None = None,
         traceback: str | None = None,
     ) -> None:
-        text = canonical_json(arguments)
+        text = arguments_text(arguments)
         row = {
             "ts": now_iso(),
             "server": server,
@@ -125,7 +147,7 @@ class AuditLog:
             "traceback": traceback,
             "duration_ms": round(duration_ms, 3),
         }
-        with self._lock:
+        with self._db.lock:
             self._db["audit_log"].insert(row)
 
     def query(
@@ -137,21 +159,7 @@ class AuditLog:
         outcome: str | None = None,
         limit: int = 1000,
     ) -> list[AuditRow]:
-        where, params = [], []
-        for column, value in (("role", role), ("tool", tool), ("outcome", outcome)):
-            if value:
-                where.append(f"{column} = ?")
-                params.append(value)
-        if since:
-            where.append("ts >= ?")
-            params.append(since)
-        sql = "select * from audit_log"
-        if where:
-            sql += " where " + " and ".join(where)
-        sql += " order by ts, id limit ?"
-        with self._lock:
-            rows = list(self._db.query(sql, [*params, limit]))
-        return [AuditRow(**row) for row in rows]
+        return _query(self._db, role=role, tool=tool, since=since, outcome=outcome, limit=limit)
 
 
 def read_lab_audit(paths: Iterable[Path], **filters: Any) -> list[AuditRow]:
@@ -159,7 +167,11 @@ def read_lab_audit(paths: Iterable[Path], **filters: Any) -> list[AuditRow]:
     rows: list[AuditRow] = []
     for path in paths:
         if path.exists():
-            db = sqlite_utils.Database(path)
-            if "audit_log" in db.table_names():
-                rows.extend(AuditLog(path).query(**filters))
+            # Read only: no migration, so reading a lab's history changes none of its files.
+            db = sqlstore.connect(path, busy_timeout_s=30, what=f"the audit log in {path}")
+            try:
+                if "audit_log" in db.table_names():
+                    rows.extend(_query(db, **filters))
+            finally:
+                db.close()
     return sorted(rows, key=lambda r: (r.ts, r.server, r.id))

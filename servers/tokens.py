@@ -10,13 +10,13 @@ from __future__ import annotations
 import hashlib
 import hmac
 import secrets
-import threading
 from pathlib import Path
 
 from mcp.server.auth.provider import AccessToken
 from pydantic import BaseModel
 
-from servers.audit import connect, now_iso
+import sqlstore
+from servers.audit import now_iso
 
 PREFIX = "ndt_"
 
@@ -37,14 +37,21 @@ def _hash(token: str) -> str:
     return hashlib.sha256(token.encode()).hexdigest()
 
 
+def _create_tokens(db: sqlstore.Database) -> None:
+    db["tokens"].create({"id": str, "hash": str, "role": str, "arm": str, "created": str, "revoked": str}, pk="id",
+                        if_not_exists=True)
+
+
+# auth.db files from before sqlstore have the table without a record of it, hence if_not_exists in 0001.
+SCHEMA = sqlstore.Migrations("servers.tokens", sqlstore.Migration("0001_tokens", _create_tokens))
+"""The token store's named migrations in auth.db, in order (never edit one that shipped; add the next)."""
+
+
 class TokenStore:
     def __init__(self, path: Path | str):
-        self._lock = threading.Lock()
-        self._db = connect(path)
-        if "tokens" not in self._db.table_names():
-            self._db["tokens"].create(
-                {"id": str, "hash": str, "role": str, "arm": str, "created": str, "revoked": str}, pk="id"
-            )
+        self._db = sqlstore.connect(path, busy_timeout_s=30, what=f"the token store {path}")
+        self._lock = self._db.lock
+        SCHEMA.apply(self._db)
 
     def create(self, role: str, arm: str) -> tuple[str, TokenInfo]:
         """A new token for (role, arm); returns the token text (shown once) and its record."""

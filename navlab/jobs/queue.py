@@ -1,7 +1,7 @@
 """`JobQueue`: jobs, their progress and artefacts in the lab's ``navlab.db``.
 
 States: queued -> running -> succeeded | failed | cancelled (a failed job can be requeued, which
-counts another attempt). Every state change is one ``BEGIN IMMEDIATE`` transaction, so several
+counts another attempt). Every state change is one sqlstore transaction (``BEGIN IMMEDIATE``), so several
 workers and servers can share one lab. A running job carries its worker's pid and a heartbeat; a
 job whose worker died is found by `reap` and marked failed, never left running.
 """
@@ -12,14 +12,13 @@ import json
 import os
 import sqlite3
 import time
-from collections.abc import Iterator
-from contextlib import contextmanager
 from datetime import datetime, timezone
 from pathlib import Path
 from typing import Any, Literal
 
 from pydantic import BaseModel, Field
 
+import sqlstore
 from navlab.files import sha256_file
 from navlab.jobs.errors import JobStateError, UnknownJobError
 from navlab.jobs.handlers import target_of
@@ -28,43 +27,49 @@ State = Literal["queued", "running", "succeeded", "failed", "cancelled"]
 FINISHED = ("succeeded", "failed", "cancelled")
 HEARTBEAT_TIMEOUT_S = 15.0
 
-_SCHEMA = """
-CREATE TABLE IF NOT EXISTS jobs (
-    id TEXT PRIMARY KEY,
-    kind TEXT NOT NULL,
-    target TEXT NOT NULL,
-    card_id TEXT,
-    spec TEXT NOT NULL,
-    depends_on TEXT NOT NULL DEFAULT '[]',
-    state TEXT NOT NULL,
-    attempts INTEGER NOT NULL DEFAULT 0,
-    created REAL NOT NULL,
-    started REAL,
-    finished REAL,
-    worker TEXT,
-    pid INTEGER,
-    heartbeat REAL,
-    cancel_requested INTEGER NOT NULL DEFAULT 0,
-    fraction REAL,
-    message TEXT,
-    rate REAL,
-    eta_s REAL,
-    progress_at REAL,
-    result TEXT,
-    error TEXT,
-    device TEXT
-);
-CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state, created);
-CREATE INDEX IF NOT EXISTS jobs_card ON jobs(card_id);
-CREATE TABLE IF NOT EXISTS artefacts (
-    job_id TEXT NOT NULL,
-    kind TEXT NOT NULL,
-    path TEXT NOT NULL,
-    sha256 TEXT NOT NULL,
-    bytes INTEGER NOT NULL,
-    PRIMARY KEY (job_id, path)
-);
-"""
+# Labs from before sqlstore have these tables without a record of them, hence IF NOT EXISTS in 0001.
+SCHEMA = sqlstore.Migrations(
+    "navlab.jobs",
+    sqlstore.Migration(
+        "0001_jobs",
+        """CREATE TABLE IF NOT EXISTS jobs (
+            id TEXT PRIMARY KEY,
+            kind TEXT NOT NULL,
+            target TEXT NOT NULL,
+            card_id TEXT,
+            spec TEXT NOT NULL,
+            depends_on TEXT NOT NULL DEFAULT '[]',
+            state TEXT NOT NULL,
+            attempts INTEGER NOT NULL DEFAULT 0,
+            created REAL NOT NULL,
+            started REAL,
+            finished REAL,
+            worker TEXT,
+            pid INTEGER,
+            heartbeat REAL,
+            cancel_requested INTEGER NOT NULL DEFAULT 0,
+            fraction REAL,
+            message TEXT,
+            rate REAL,
+            eta_s REAL,
+            progress_at REAL,
+            result TEXT,
+            error TEXT,
+            device TEXT
+        )""",
+        "CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state, created)",
+        "CREATE INDEX IF NOT EXISTS jobs_card ON jobs(card_id)",
+        """CREATE TABLE IF NOT EXISTS artefacts (
+            job_id TEXT NOT NULL,
+            kind TEXT NOT NULL,
+            path TEXT NOT NULL,
+            sha256 TEXT NOT NULL,
+            bytes INTEGER NOT NULL,
+            PRIMARY KEY (job_id, path)
+        )""",
+    ),
+)
+"""The job queue's named migrations in navlab.db, in order (never edit one that shipped; add the next)."""
 
 
 class Progress(BaseModel):
@@ -132,21 +137,10 @@ class JobQueue:
         self.root = Path(lab_root)
         self.runs = self.root / "runs"
         self.runs.mkdir(parents=True, exist_ok=True)
-        self.conn = sqlite3.connect(self.root / db_name, timeout=60, isolation_level=None, check_same_thread=False)
+        self.db = sqlstore.connect(self.root / db_name, busy_timeout_s=60, what=f"the job queue {self.root / db_name}")
+        self.conn = self.db.conn
         self.conn.row_factory = sqlite3.Row
-        self.conn.execute("PRAGMA journal_mode=WAL")
-        self.conn.execute("PRAGMA busy_timeout=60000")
-        self.conn.executescript(_SCHEMA)
-
-    @contextmanager
-    def _tx(self) -> Iterator[sqlite3.Connection]:
-        self.conn.execute("BEGIN IMMEDIATE")
-        try:
-            yield self.conn
-        except BaseException:
-            self.conn.execute("ROLLBACK")
-            raise
-        self.conn.execute("COMMIT")
+        SCHEMA.apply(self.db)
 
     def log_path(self, job_id: str) -> Path:
         return self.runs / job_id / "log.txt"
@@ -158,7 +152,7 @@ class JobQueue:
         """Queue a job of `kind` (its handler must be registered); returns it at once."""
         target = target_of(kind)
         deps = list(depends_on or [])
-        with self._tx() as c:
+        with self.db.transaction() as c:
             for dep in deps:
                 if c.execute("SELECT 1 FROM jobs WHERE id = ?", (dep,)).fetchone() is None:
                     raise UnknownJobError(f"job depends on {dep!r}, which does not exist; submit that job first")
@@ -233,7 +227,7 @@ class JobQueue:
 
     def claim(self, worker: str, pid: int, device: str | None = None) -> Job | None:
         """Take the oldest queued job whose dependencies succeeded; a failed dependency fails it."""
-        with self._tx() as c:
+        with self.db.transaction() as c:
             for row in c.execute("SELECT * FROM jobs WHERE state = 'queued' ORDER BY created, id").fetchall():
                 deps = json.loads(row["depends_on"])
                 states = {d: c.execute("SELECT state FROM jobs WHERE id = ?", (d,)).fetchone()[0] for d in deps}
@@ -273,7 +267,7 @@ class JobQueue:
 
     def finish(self, job_id: str, state: State, *, result: dict | None = None, error: str | None = None) -> Job:
         """Record the end of a running job (the first finisher wins; later calls change nothing)."""
-        with self._tx() as c:
+        with self.db.transaction() as c:
             c.execute("UPDATE jobs SET state = ?, finished = ?, result = ?, error = ?, pid = NULL "
                       "WHERE id = ? AND state = 'running'",
                       (state, time.time(), json.dumps(result) if result is not None else None, error, job_id))
@@ -300,7 +294,7 @@ class JobQueue:
         row = self._row(job_id)
         if row["state"] in FINISHED:
             raise JobStateError(f"job {job_id!r} already {row['state']}; only queued or running jobs can be cancelled")
-        with self._tx() as c:
+        with self.db.transaction() as c:
             c.execute("UPDATE jobs SET state = 'cancelled', finished = ?, error = 'cancelled before it ran' "
                       "WHERE id = ? AND state = 'queued'", (time.time(), job_id))
             c.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND state = 'running'", (job_id,))
@@ -311,7 +305,7 @@ class JobQueue:
         row = self._row(job_id)
         if row["state"] not in ("failed", "cancelled"):
             raise JobStateError(f"job {job_id!r} is {row['state']}; only failed or cancelled jobs can be relaunched")
-        with self._tx() as c:
+        with self.db.transaction() as c:
             c.execute("UPDATE jobs SET state = 'queued', finished = NULL, pid = NULL, cancel_requested = 0, "
                       "fraction = NULL, message = NULL, rate = NULL, eta_s = NULL WHERE id = ?", (job_id,))
         return self.get(job_id)
