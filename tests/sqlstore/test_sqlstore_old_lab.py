@@ -1,0 +1,143 @@
+"""A lab written before sqlstore (tests/fixtures/lab-2026-12-13: a tiny demo run plus one HTTP token)
+opens with today's stores: each migrates in place, records its migrations, and reads every record
+back unchanged; a second open applies nothing."""
+
+import json
+import shutil
+from pathlib import Path
+
+import pytest
+
+import sqlstore
+from cards.lab import lab_anchors, open_lab_store
+from kkanbu import KkanbuStore
+from navlab.jobs import JobQueue
+from navlab.pins import Pins
+from navlab.review import ReviewBook
+from navlab.toolkit import Toolkit
+from servers.audit import AuditLog
+from servers.tokens import TokenStore
+
+FIXTURE = Path(__file__).resolve().parents[1] / "fixtures" / "lab-2026-12-13"
+FILES = ("cards.db", "kkanbu.db", "navlab.db", "auth.db")
+EXPECTED = {
+    "cards.db": {("cards", "0001_events"), ("cards", "0002_caches"), ("cards", "0003_search"),
+                 ("cards", "0004_card_columns"), ("servers.audit", "0001_audit_log")},
+    "kkanbu.db": {("kkanbu", "001_schema"), ("servers.audit", "0001_audit_log")},
+    "navlab.db": {("navlab.jobs", "0001_jobs"), ("navlab.review", "0001_reviews"),
+                  ("navlab.toolkit", "0001_toolkit"), ("navlab.pins", "0001_pins"),
+                  ("servers.audit", "0001_audit_log")},
+    "auth.db": {("servers.tokens", "0001_tokens")},
+}
+
+
+def copy_lab(dest: Path) -> Path:
+    shutil.copytree(FIXTURE, dest)
+    return dest
+
+
+def contents(path: Path) -> dict:
+    """Every schema object and every row of every table but `migrations`, order-free."""
+    db = sqlstore.connect(path)
+    try:
+        schema = sorted(tuple(r) for r in db.execute(
+            "SELECT type, name, sql FROM sqlite_master WHERE name != 'migrations' AND name NOT LIKE 'sqlite_autoindex_migrations%'"))
+        tables = [r[0] for r in db.execute("SELECT name FROM sqlite_master WHERE type = 'table' AND name != 'migrations'")]
+        return {"schema": schema, **{t: sorted(map(tuple, db.execute(f'SELECT * FROM "{t}"')), key=repr) for t in tables}}
+    finally:
+        db.close()
+
+
+def recorded(path: Path) -> set[tuple[str, str]]:
+    db = sqlstore.connect(path)
+    try:
+        return {tuple(r) for r in db.execute("SELECT namespace, name FROM migrations")}
+    finally:
+        db.close()
+
+
+def open_every_store(lab: Path) -> list:
+    """What the three servers and the CLI open on a lab (navlab.db: NavLab's queue, review, toolkit, pins)."""
+    return [open_lab_store(lab), KkanbuStore(lab / "kkanbu.db"), JobQueue(lab), ReviewBook(lab / "navlab.db"),
+            Toolkit(lab), Pins(lab / "navlab.db"), TokenStore(lab / "auth.db"),
+            *(AuditLog(lab / name) for name in ("cards.db", "kkanbu.db", "navlab.db"))]
+
+
+@pytest.fixture
+def lab(tmp_path):
+    return copy_lab(tmp_path / "lab")
+
+
+@pytest.fixture
+def before(tmp_path):
+    """A second, untouched copy of the old lab: what its files held before today's code opened them."""
+    old = copy_lab(tmp_path / "before")
+    return {name: contents(old / name) for name in FILES}
+
+
+def test_every_store_migrates_in_place_and_reads_its_records_back(lab, before):
+    anchors_before = (lab / "card-anchors.jsonl").read_bytes()
+    cards, kkanbu, queue, reviews, toolkit, pins, tokens, *audits = open_every_store(lab)
+
+    for name in FILES:
+        assert recorded(lab / name) == EXPECTED[name], name
+        assert contents(lab / name) == before[name], f"{name}: a record changed in the migration"
+
+    # Cards: every hash chain, planning hash, cache and outside anchor still verifies.
+    report = cards.verify(anchors=lab_anchors(lab))
+    assert report.ok, report.problems
+    heads = {r[0]: r[8] for r in before["cards.db"]["cards"]}  # card_id -> head_hash as stored
+    assert {c.card_id: cards.get(c.card_id).head_hash for c in cards.list_cards(limit=100).items} == heads
+    assert len(heads) == 2
+    assert (lab / "card-anchors.jsonl").read_bytes() == anchors_before
+
+    # kkanbu: profiles, and the snapshot's digest recomputed from its stored payload.
+    (snapshot,) = kkanbu.snapshots()
+    assert kkanbu.profile_names(include_snapshots=True) == ["example", "snapshot:" + snapshot.hash[:16]]
+    again = kkanbu.import_(kkanbu.export_snapshot(snapshot.hash))  # recomputes and checks the digest
+    assert again.snapshot_hash == snapshot.hash
+    exported = {n["id"]: n for n in kkanbu.export("example")["nodes"]}
+    stored = {r[2]: r for r in before["kkanbu.db"]["nodes"] if r[1] == "example"}
+    assert exported.keys() == stored.keys() and len(exported) == 50
+    assert all(exported[i]["metadata"] == json.loads(stored[i][8]) for i in stored)
+
+    # navlab: jobs, reviews and the pinned evaluation hash.
+    jobs, total = queue.list(limit=100)
+    assert total == 5 and {j.state for j in jobs} == {"succeeded", "failed"}
+    stored = {r[0]: r for r in before["navlab.db"]["jobs"]}  # id, kind, target, card_id, spec, ...
+    assert {j.id: (j.kind, j.card_id, j.spec) for j in jobs} == {
+        i: (r[1], r[3], json.loads(r[4])) for i, r in stored.items()}
+    for card_id in ("pil-control-anchor", "pil-control-b2"):
+        assert reviews.latest(card_id).decision == "approve"
+    assert toolkit.list() == []
+    (pinned,) = before["navlab.db"]["pins"]
+    assert pins.get("eval_hash") == pinned[1] and pins.pin("eval_hash", "other") == pinned[1]
+
+    # servers: the HTTP token's record and every audit row read back.
+    (token,) = tokens.list()
+    assert (token.role, token.arm) == ("maintainer", "with-kkanbu") and token.revoked is None
+    counts = [len(a.query(limit=10_000)) for a in audits]
+    assert counts == [len(before[n]["audit_log"]) for n in ("cards.db", "kkanbu.db", "navlab.db")]
+    assert all(json.loads(row.args) is not None for a in audits for row in a.query(limit=10_000))
+
+
+def test_a_second_open_applies_nothing(lab):
+    open_every_store(lab)
+    after_first = {name: (recorded(lab / name), contents(lab / name)) for name in FILES}
+    open_every_store(lab)
+    assert {name: (recorded(lab / name), contents(lab / name)) for name in FILES} == after_first
+    from cards.db import SCHEMA as CARDS
+    from kkanbu.store import SCHEMA as KKANBU
+    from navlab.jobs.queue import SCHEMA as JOBS
+    from navlab.pins import SCHEMA as PINS
+    from navlab.review import SCHEMA as REVIEW
+    from navlab.toolkit import SCHEMA as TOOLKIT
+    from servers.audit import SCHEMA as AUDIT
+    from servers.tokens import SCHEMA as TOKENS
+
+    for name, schemas in (("cards.db", [CARDS, AUDIT]), ("kkanbu.db", [KKANBU, AUDIT]),
+                          ("navlab.db", [JOBS, REVIEW, TOOLKIT, PINS, AUDIT]), ("auth.db", [TOKENS])):
+        db = sqlstore.connect(lab / name)
+        assert [s.apply(db) for s in schemas] == [[] for _ in schemas], name
+        db.close()
+
