@@ -35,8 +35,8 @@ def write(name: str, data: dict, out: Path, gpu: bool) -> None:
 
 def policy_config(args):
     """(Go1Config, record) for --policy / --untrained / the shipped file."""
-    from navlab.bodies.go1 import Go1Config
-    from navlab.locomotion import weights as wlib
+    from navlab.sim.bodies.go1 import Go1Config
+    from navlab.sim.locomotion import weights as wlib
 
     path = args.policy
     if args.untrained:
@@ -48,7 +48,7 @@ def policy_config(args):
 
 def bench_throughput(args, body_config) -> dict:
     from navlab import make_env
-    from navlab.config import default_config
+    from navlab.sim.config import default_config
 
     rows = []
     for dens in args.densities:
@@ -67,8 +67,8 @@ def bench_throughput(args, body_config) -> dict:
 
 
 def bench_expert(args, body_config) -> dict:
-    from navlab.config import EVAL_DENSITIES
-    from navlab.evaluation import evaluate_expert
+    from navlab.sim.config import EVAL_DENSITIES
+    from navlab.sim.evaluation import evaluate_expert
 
     t = time.time()
     res = evaluate_expert(episodes=args.episodes, densities=EVAL_DENSITIES, body="go1", body_config=body_config)

@@ -67,7 +67,7 @@ def time_random_rollout(env, batch: int, steps: int, reps: int):
 
 def bench_throughput(batches, densities, steps=100, reps=3) -> dict:
     from navlab import make_env
-    from navlab.config import default_config
+    from navlab.sim.config import default_config
     rows = []
     for dens in densities:
         env = make_env(default_config().replace(density=dens))
@@ -83,7 +83,7 @@ def bench_throughput(batches, densities, steps=100, reps=3) -> dict:
 def bench_datagen(n, batch) -> dict:
     """Two datasets of n transitions in one process: the first includes compilation, the second is
     the warm rate (the compiled rollout is cached per configuration)."""
-    from navlab.datasets import generate_expert_dataset
+    from navlab.sim.datasets import generate_expert_dataset
     runs = []
     for seed in (0, 1):
         with tempfile.TemporaryDirectory() as d:
@@ -115,7 +115,7 @@ def mlp_policy():
 
 
 def bench_eval() -> dict:
-    from navlab.evaluation import evaluate, evaluation_set
+    from navlab.sim.evaluation import evaluate, evaluation_set
     t = time.time(); evaluation_set(); t_set = time.time() - t
     pol, params = mlp_policy()
     t = time.time(); r1 = evaluate(pol, params); first = time.time() - t
@@ -126,8 +126,8 @@ def bench_eval() -> dict:
 
 
 def bench_expert(episodes=100) -> dict:
-    from navlab.config import default_expert_config
-    from navlab.evaluation import evaluate_expert
+    from navlab.sim.config import default_expert_config
+    from navlab.sim.evaluation import evaluate_expert
     out = {}
     for maf in (0.3, 0.0):
         r = evaluate_expert(default_expert_config().replace(maf=maf), episodes=episodes)

@@ -40,7 +40,7 @@ def machine() -> dict:
 def run_case(variant: str, envs: int, hidden: tuple, chunk: int, seconds: float) -> dict:
     import jax
 
-    from navlab.train import ppo
+    from navlab.sim.train import ppo
 
     base = ppo.default_config(privileged=variant == "ppo-privileged")
     cfg = dataclasses.replace(base, policy=dataclasses.replace(base.policy, hidden=hidden),

@@ -43,8 +43,8 @@ def pct(values: list[float], q: float) -> float:
 async def measure(lab: Path, n_jobs: int) -> dict:
     from mcp import Client
 
-    from navlab.jobs import JobQueue
-    from navlab.jobs.handlers import register_kind
+    from navlab.lab.jobs import JobQueue
+    from navlab.lab.jobs.handlers import register_kind
     from servers.app import ServerConfig
     from servers.cli import build_server
 
@@ -52,7 +52,7 @@ async def measure(lab: Path, n_jobs: int) -> dict:
     queue = JobQueue(lab)
     running = [queue.submit("bench-tick", {"seconds": 40}).id for _ in range(4)]
     env = {**os.environ, "PYTHONPATH": str(ROOT)}
-    workers = [subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(lab), "--max-jobs", "1"], cwd=ROOT,
+    workers = [subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(lab), "--max-jobs", "1"], cwd=ROOT,
                                 env=env, stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL) for _ in range(4)]
     try:
         server = build_server("navlab", ServerConfig.create(lab=lab, role="maintainer"))

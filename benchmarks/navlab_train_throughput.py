@@ -26,9 +26,9 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
-from navlab.nets import CMD_HIGH, CMD_LOW  # noqa: E402
-from navlab.train import bc, iql, trajectory  # noqa: E402
-from navlab.train.common import LoopConfig  # noqa: E402
+from navlab.sim.nets import CMD_HIGH, CMD_LOW  # noqa: E402
+from navlab.sim.train import bc, iql, trajectory  # noqa: E402
+from navlab.sim.train.common import LoopConfig  # noqa: E402
 
 GOALS = {"bc": 5e6, "iql": 1e6}
 

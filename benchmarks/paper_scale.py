@@ -42,7 +42,7 @@ BODY = "kinematic"  # ``--body go1``: the same runs on the Go1 under its frozen 
 
 
 def evaluate_policy(policy_fn, params) -> dict:
-    from navlab.evaluation import evaluate
+    from navlab.sim.evaluation import evaluate
 
     t = time.time()
     result = evaluate(policy_fn, params, episodes=EPISODES, body=BODY)
@@ -55,8 +55,8 @@ def evaluate_policy(policy_fn, params) -> dict:
 
 def expert_data(args, record: dict, tmp: str) -> dict:
     """Generate (or reuse, under ``--data``) the expert dataset; note its cost and outcomes in record."""
-    from navlab.config import default_config, default_expert_config
-    from navlab.datasets import generate_expert_dataset, load_dataset, load_manifest
+    from navlab.sim.config import default_config, default_expert_config
+    from navlab.sim.datasets import generate_expert_dataset, load_dataset, load_manifest
 
     noise = tuple(float(x) for x in args.action_noise.split(","))
     where = Path(args.data) / f"{BODY}_n{args.transitions}_maf{args.maf}_noise{'-'.join(map(str, noise))}" if args.data else Path(tmp)
@@ -76,7 +76,7 @@ def expert_data(args, record: dict, tmp: str) -> dict:
 
 
 def fit_and_evaluate(record: dict, trainer, batch: int, policy_fn) -> dict:
-    from navlab.train.common import fit
+    from navlab.sim.train.common import fit
 
     t = time.time()
     result = fit(trainer, jax.random.PRNGKey(0))
@@ -95,7 +95,7 @@ def with_steps(cfg, steps: int):
 
 
 def pil_control(args) -> dict:
-    from navlab.train import bc
+    from navlab.sim.train import bc
 
     record = {"paradigm": "pil-control", "steps": args.steps, "batch": 512, "history": args.history}
     with tempfile.TemporaryDirectory(dir=args.scratch) as tmp:
@@ -107,7 +107,7 @@ def pil_control(args) -> dict:
 
 
 def iql(args) -> dict:
-    from navlab.train import iql as iql_mod
+    from navlab.sim.train import iql as iql_mod
 
     record = {"paradigm": "iql", "steps": args.steps, "batch": 256}
     with tempfile.TemporaryDirectory(dir=args.scratch) as tmp:
@@ -118,12 +118,12 @@ def iql(args) -> dict:
 
 
 def ppo(args) -> dict:
-    from navlab.train import ppo as ppo_mod
-    from navlab.train.common import fit
+    from navlab.sim.train import ppo as ppo_mod
+    from navlab.sim.train.common import fit
 
     cfg = ppo_mod.default_config()
     cfg = dataclasses.replace(cfg, num_envs=args.envs, total_steps=args.max_steps)
-    from navlab.config import default_config
+    from navlab.sim.config import default_config
 
     trainer = ppo_mod.make_trainer(cfg, env_config=default_config().replace(body=BODY))
     deadline = time.time() + args.seconds

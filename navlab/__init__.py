@@ -1,6 +1,7 @@
-"""navlab: the forest-navigation lab's simulation core in pure-functional JAX.
+"""navlab: the forest-navigation lab. Two layers: `navlab.sim` (simulation and learning in
+pure-functional JAX) and `navlab.lab` (workspaces, review, envelope, jobs; no JAX in servers).
 
-Public API (see each module's docstring for shapes and specs):
+Public API of the simulation layer (see each module's docstring for shapes and specs):
     make_env(config) -> NavEnv                     env.reset(key) -> State, env.step(state, action) -> State
     default_config() -> EnvConfig                  make_body(name) -> Body
     make_expert(env) -> act(state) -> command
@@ -8,23 +9,23 @@ Public API (see each module's docstring for shapes and specs):
     generate_expert_dataset(n, out_dir, ...) -> manifest   load_dataset(dir) -> dict of arrays
     render_episode(...) -> PNG path
 
-Every name is imported on first use, so `import navlab.jobs` (servers, workers) stays free of JAX.
+Every name is imported on first use, so `import navlab` stays free of JAX.
 """
 
 import importlib
 
 _WHERE = {
-    "body_names": "navlab.bodies", "make_body": "navlab.bodies",
-    "EVAL_DENSITIES": "navlab.config", "EnvConfig": "navlab.config", "ExpertConfig": "navlab.config",
-    "PlannerConfig": "navlab.config", "default_config": "navlab.config", "default_expert_config": "navlab.config",
-    "default_planner_config": "navlab.config",
-    "NavEnv": "navlab.env", "State": "navlab.env", "make_env": "navlab.env",
-    "NavlabError": "navlab.errors",
-    "evaluate": "navlab.evaluation", "evaluate_expert": "navlab.evaluation", "EvalResult": "navlab.evaluation",
-    "composite": "navlab.evaluation",
-    "generate_expert_dataset": "navlab.datasets", "load_dataset": "navlab.datasets",
-    "make_expert": "navlab.expert",
-    "render_episode": "navlab.render",
+    "body_names": "navlab.sim.bodies", "make_body": "navlab.sim.bodies",
+    "EVAL_DENSITIES": "navlab.sim.config", "EnvConfig": "navlab.sim.config", "ExpertConfig": "navlab.sim.config",
+    "PlannerConfig": "navlab.sim.config", "default_config": "navlab.sim.config", "default_expert_config": "navlab.sim.config",
+    "default_planner_config": "navlab.sim.config",
+    "NavEnv": "navlab.sim.env", "State": "navlab.sim.env", "make_env": "navlab.sim.env",
+    "NavlabError": "navlab.sim.errors",
+    "evaluate": "navlab.sim.evaluation", "evaluate_expert": "navlab.sim.evaluation", "EvalResult": "navlab.sim.evaluation",
+    "composite": "navlab.sim.sweep",
+    "generate_expert_dataset": "navlab.sim.datasets", "load_dataset": "navlab.sim.datasets",
+    "make_expert": "navlab.sim.expert",
+    "render_episode": "navlab.sim.render",
 }
 __all__ = sorted(_WHERE)
 

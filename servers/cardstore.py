@@ -207,8 +207,8 @@ def build(config: ServerConfig) -> NodriftServer:
         (the anchor file and the launches recorded in navlab.db)."""
         report = store.verify(card_id, anchors=anchors.read() if anchors.path.exists() else [])
         if (server.lab.root / "navlab.db").exists():
-            from navlab.jobs import JobQueue
-            from navlab.lab import launch_anchor_problems
+            from navlab.lab.jobs import JobQueue
+            from navlab.lab.service import launch_anchor_problems
 
             extra = launch_anchor_problems(JobQueue(server.lab.root), store, card_id)
             if extra:

@@ -25,7 +25,7 @@ USER_ERRORS = (LabError, ManifestError, TokenError, TransportError)
 def _library_errors() -> tuple[type[BaseException], ...]:
     from cards.errors import CardsError
     from kkanbu.errors import KkanbuError
-    from navlab.errors import NavlabError
+    from navlab.sim.errors import NavlabError
     from servers.loop import LoopError
 
     return (CardsError, KkanbuError, NavlabError, LoopError)
@@ -148,7 +148,7 @@ def cmd_kkanbu(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from navlab.jobs.worker import main as worker_main
+    from navlab.lab.jobs.worker import main as worker_main
 
     lab = open_lab(args.lab)
     extra = (["--device", args.device] if args.device else []) + (["--max-jobs", str(args.max_jobs)]
@@ -199,12 +199,12 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_navlab(args: argparse.Namespace) -> int:
-    """``nodrift navlab train-locomotion | locomotion-report ARGS``: the navlab.locomotion entry points,
+    """``nodrift navlab train-locomotion | locomotion-report ARGS``: the navlab.sim.locomotion entry points,
     their own options passed through (``--help`` lists them)."""
     if args.navlab_command == "train-locomotion":
-        from navlab.locomotion.train import main as entry
+        from navlab.sim.locomotion.train import main as entry
     else:
-        from navlab.locomotion.report import main as entry
+        from navlab.sim.locomotion.report import main as entry
     return entry(args.args)
 
 

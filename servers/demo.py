@@ -43,7 +43,7 @@ def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", rep
     card_id = record.cards[-1]
 
     from cards.lab import open_lab_store
-    from navlab.plots import density_profile_png
+    from navlab.sim.plots import density_profile_png
 
     store = open_lab_store(root)
     card = store.get(card_id)

@@ -39,9 +39,9 @@ from typing import Any
 
 from mcp import Client, StdioServerParameters
 
+from navlab.lab.processes import child_env
 from servers.roles import load_manifest
 
-PROJECT_ROOT = Path(__file__).resolve().parents[1]
 
 #: Candidate single-axis changes per stream: (config key, new value, why it is a fair probe).
 AXES: dict[str, list[tuple[str, Any, str]]] = {
@@ -102,11 +102,11 @@ class Agent:
     async def client(self, server: str) -> Client:
         if server not in self.clients:
             params = StdioServerParameters(
-                command=sys.executable, cwd=str(PROJECT_ROOT),
+                command=sys.executable, cwd=str(self.cfg.lab),
                 args=["-m", "servers.cli", "serve", server, "--role", self.role, "--arm", self.cfg.arm,
                       "--lab", str(self.cfg.lab), "--log-level", "WARNING"]
                 + (["--frozen", self.cfg.kkanbu_snapshot] if server == "kkanbu" and self.cfg.kkanbu_snapshot else []),
-                env={**os.environ, "PYTHONPATH": str(PROJECT_ROOT)})
+                env=child_env())
             self.clients[server] = await self.stack.enter_async_context(Client(params))
         return self.clients[server]
 
@@ -169,8 +169,8 @@ class Loop:
 
     async def run(self) -> Record:
         async with AsyncExitStack() as stack:
-            worker = subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(self.cfg.lab)],
-                                      cwd=PROJECT_ROOT, stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+            worker = subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(self.cfg.lab)],
+                                      cwd=self.cfg.lab, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                       stderr=open(self.cfg.lab / "worker.log", "ab"))
             stack.callback(worker.terminate)
             agents = {role: Agent(role, self.cfg, stack, self.record) for role in self.manifest.roles}

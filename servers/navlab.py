@@ -19,18 +19,18 @@ from pydantic import BaseModel, Field
 
 from cards.errors import CardsError
 from cards.lab import open_lab_store
-from navlab import components
-from navlab import diagnostics  # noqa: F401  (registers the built-in diagnostics; imports no JAX)
-from navlab.anchors import STREAMS, anchor_config
-from navlab.envelope import EnvelopeReport
-from navlab.errors import NavlabError
-from navlab.jobs import Job
-from navlab.jobs.queue import Artefact, Progress
-from navlab.jobs.worker import PROJECT_ROOT, die_with_parent
-from navlab.lab import Launched, NavLab
-from navlab.review import ApprovalStatus, Review
-from navlab.toolkit import ToolkitEntry
-from navlab.workspace import DiffEntry, ExperimentConfig, FileInfo, WorkspaceInfo
+from navlab.lab import components
+from navlab.lab import diagnostics  # noqa: F401  (registers the built-in diagnostics; imports no JAX)
+from navlab.lab.anchors import STREAMS, anchor_config
+from navlab.lab.envelope import EnvelopeReport
+from navlab.sim.errors import NavlabError
+from navlab.lab.jobs import Job
+from navlab.lab.jobs.queue import Artefact, Progress
+from navlab.lab.processes import child_env, die_with_parent
+from navlab.lab.service import Launched, NavLab
+from navlab.lab.review import ApprovalStatus, Review
+from navlab.lab.toolkit import ToolkitEntry
+from navlab.lab.workspace import DiffEntry, ExperimentConfig, FileInfo, WorkspaceInfo
 from servers.app import NodriftServer, ServerConfig
 from servers.enforce import current_caller
 
@@ -77,8 +77,8 @@ def start_workers(lab_root, count: int, devices: list[str]) -> list[subprocess.P
     procs = []
     for i in range(count):
         device = ["--device", devices[i % len(devices)]] if devices else []
-        procs.append(subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(lab_root), *device],
-                                      cwd=PROJECT_ROOT, stdin=subprocess.DEVNULL, stdout=sys.stderr,
+        procs.append(subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(lab_root), *device],
+                                      cwd=lab_root, env=child_env(), stdin=subprocess.DEVNULL, stdout=sys.stderr,
                                       stderr=sys.stderr, preexec_fn=die_with_parent))
 
     def stop() -> None:
@@ -229,7 +229,7 @@ def build(config: ServerConfig) -> NodriftServer:
     @server.tool(read_only=True)
     async def nav_plot_profile(card_ids: Annotated[list[str], Field(min_length=1, max_length=8)]) -> Image:
         """PNG: the density-success profile of one or more cards against their stream's anchor."""
-        from navlab.plots import density_profile_png
+        from navlab.sim.plots import density_profile_png
 
         cards = [lab.cards.get(c) for c in card_ids]
         anchor = lab.cards.get_stream(cards[0].header.stream).anchor
@@ -258,7 +258,7 @@ def build(config: ServerConfig) -> NodriftServer:
         """PNG: top-down view of one episode a `rollout` diagnose job recorded (trees, path, LiDAR at a step)."""
         import numpy as np
 
-        from navlab.plots import rollout_episode_png
+        from navlab.sim.plots import rollout_episode_png
 
         job = diagnose_job(job_id, succeeded=True)
         path = lab.queue.runs / job_id / "rollout.npz"
@@ -275,7 +275,7 @@ def build(config: ServerConfig) -> NodriftServer:
     @server.tool(read_only=True)
     async def nav_plot_actions(job_id: JobId) -> Image:
         """PNG: the vx / vy / vyaw histograms of an `action-distribution` diagnose job."""
-        from navlab.plots import action_histograms_png
+        from navlab.sim.plots import action_histograms_png
 
         job = diagnose_job(job_id, succeeded=True)
         result = (job.result or {}).get("result") or {}

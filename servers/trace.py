@@ -10,7 +10,7 @@ from pathlib import Path
 
 from cards.lab import open_lab_store
 from kkanbu.store import KkanbuStore
-from navlab.jobs import JobQueue
+from navlab.lab.jobs import JobQueue
 
 
 def _consult(kkanbu: KkanbuStore | None, consult_id: str | None) -> str:

@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import time
+from pathlib import Path
 
-from navlab.jobs.handlers import register_kind
+from navlab.lab.jobs.handlers import register_kind
 
 
 def count(ctx):
@@ -25,9 +26,16 @@ def sleep(ctx):
     return {"slept": ctx.spec.get("seconds", 60)}
 
 
+def where(ctx):
+    """Write a file by a relative path, as MuJoCo writes MUJOCO_LOG.TXT, and say where it went."""
+    with open("written-by-relative-path.txt", "w") as f:
+        f.write("here")
+    return {"cwd": str(Path.cwd())}
+
+
 def fail(ctx):
     raise ValueError(f"bad value {ctx.spec.get('value')!r}")
 
 
-for _name in ("count", "sleep", "fail"):
+for _name in ("count", "sleep", "where", "fail"):
     register_kind(f"test-{_name}", f"tests.jobs.handlers:{_name}")

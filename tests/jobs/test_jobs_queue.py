@@ -12,8 +12,9 @@ import time
 import pytest
 
 import tests.jobs.handlers  # noqa: F401  (registers the test kinds)
-from navlab.jobs import JobQueue, JobStateError, UnknownJobError, UnknownKindError
-from navlab.jobs.worker import PROJECT_ROOT, Worker
+from navlab.lab.jobs import JobQueue, JobStateError, UnknownJobError, UnknownKindError
+from navlab.lab.jobs.worker import Worker
+from navlab.lab.processes import child_env
 
 
 def wait_for(predicate, timeout=30.0, step=0.05):
@@ -41,6 +42,18 @@ def test_job_runs_in_a_worker_process_with_progress_and_artefacts(queue, tmp_pat
     [art] = done.artefacts
     assert art.kind == "numbers" and len(art.sha256) == 64 and art.bytes == len("1\n2\n3\n4")
     assert "progress 100.0%" in queue.tail(job.id)
+
+
+def test_a_job_runs_in_its_run_directory_so_relative_writes_stay_in_the_lab(queue, tmp_path, monkeypatch):
+    elsewhere = tmp_path / "elsewhere"
+    elsewhere.mkdir()
+    monkeypatch.chdir(elsewhere)  # the worker's own working directory (the repository, for a developer)
+    job = queue.submit("test-where", {})
+    Worker(tmp_path).run(max_jobs=1)
+    run_dir = queue.log_path(job.id).parent
+    assert queue.get(job.id).result == {"cwd": str(run_dir)}
+    assert (run_dir / "written-by-relative-path.txt").read_text() == "here"
+    assert not (elsewhere / "written-by-relative-path.txt").exists()
 
 
 def test_failing_handler_fails_the_job_with_its_message(queue, tmp_path):
@@ -106,8 +119,8 @@ def test_unknown_kind_lists_the_registered_ones(queue):
 
 def test_a_killed_worker_is_detected_and_its_job_marked_failed(queue, tmp_path):
     job = queue.submit("test-sleep", {"seconds": 120})
-    worker = subprocess.Popen([sys.executable, "-m", "navlab.jobs.worker", str(tmp_path), "--max-jobs", "1"],
-                              cwd=PROJECT_ROOT, env={**os.environ, "PYTHONPATH": str(PROJECT_ROOT)},
+    worker = subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(tmp_path), "--max-jobs", "1"],
+                              cwd=tmp_path, env=child_env(),
                               stdout=subprocess.DEVNULL, stderr=subprocess.DEVNULL)
     wait_for(lambda: queue.get(job.id).progress.fraction == 0.1)
     worker.send_signal(signal.SIGKILL)
@@ -127,10 +140,10 @@ def test_navlab_server_with_embedded_workers_runs_jobs(tmp_path):
     jobs = [queue.submit("test-count", {"n": 2}).id for _ in range(2)]
 
     async def serve_a_while():
-        params = StdioServerParameters(command=sys.executable, cwd=str(PROJECT_ROOT),
+        params = StdioServerParameters(command=sys.executable, cwd=str(tmp_path),
                                        args=["-m", "servers.cli", "serve", "navlab", "--role", "maintainer",
                                              "--lab", str(tmp_path), "--workers", "2"],
-                                       env={**os.environ, "PYTHONPATH": str(PROJECT_ROOT)})
+                                       env=child_env())
         async with Client(params) as client:
             for _ in range(600):
                 states = [(await client.call_tool("nav_job_status", {"job_id": j})).structured_content["state"]

@@ -2,7 +2,7 @@ import jax
 import pytest
 
 from navlab import make_env
-from navlab.config import default_config
+from navlab.sim.config import default_config
 
 
 @pytest.fixture(scope="session")

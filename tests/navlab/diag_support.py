@@ -8,13 +8,13 @@ from pathlib import Path
 import jax
 import pytest
 
-from navlab import components, pipeline
-from navlab.anchors import anchor_config
-from navlab.checkpoints import save_checkpoint
-from navlab.jobs import JobQueue
-from navlab.jobs.runner import run
-from navlab.nets import make_network, normalizer_identity
-from navlab.workspace import ExperimentConfig
+from navlab.lab import components, pipeline
+from navlab.lab.anchors import anchor_config
+from navlab.sim.checkpoints import save_checkpoint
+from navlab.lab.jobs import JobQueue
+from navlab.lab.jobs.runner import run
+from navlab.sim.nets import make_network, normalizer_identity
+from navlab.lab.workspace import ExperimentConfig
 
 
 def tiny_config() -> ExperimentConfig:
@@ -56,7 +56,7 @@ def run_in_process(lab: Path, job_id: str) -> int:
 @pytest.fixture
 def registry():
     """Plugins loaded by a test leave the component registry as it was (built-ins registered first)."""
-    import navlab.diagnostics  # noqa: F401
+    import navlab.lab.diagnostics  # noqa: F401
 
     saved = dict(components._REGISTRY)
     yield

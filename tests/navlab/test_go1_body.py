@@ -10,10 +10,10 @@ import numpy as np
 import pytest
 
 from navlab import default_config, make_env
-from navlab.bodies import make_body
-from navlab.bodies.go1 import Go1Config
-from navlab.errors import CommandRangeError, Go1PolicyError
-from navlab.locomotion import weights as wlib
+from navlab.sim.bodies import make_body
+from navlab.sim.bodies.go1 import Go1Config
+from navlab.sim.errors import CommandRangeError, Go1PolicyError
+from navlab.sim.locomotion import weights as wlib
 
 
 @pytest.fixture(scope="module")
@@ -64,7 +64,7 @@ def test_nan_state_is_a_recorded_fall_with_finite_pose(body, go1_env):
     assert bool(body.fallen(nxt))
     assert bool(jnp.all(jnp.isfinite(body.pose(nxt)))) and bool(jnp.all(jnp.isfinite(body.velocity(nxt))))
     # inside the env: the episode ends with outcome FALL and the observation stays finite
-    from navlab.env import FALL
+    from navlab.sim.env import FALL
 
     st = jax.jit(go1_env.reset)(jax.random.PRNGKey(1))
     st = st.replace(body=st.body.replace(data=st.body.data.replace(qvel=st.body.data.qvel.at[0].set(jnp.inf))))
@@ -74,9 +74,9 @@ def test_nan_state_is_a_recorded_fall_with_finite_pose(body, go1_env):
 
 
 def test_navenv_on_go1_runs_with_finite_obs_and_the_expert(go1_env):
-    from navlab.config import default_planner_config
-    from navlab.env import NavEnv
-    from navlab.expert import make_expert
+    from navlab.sim.config import default_planner_config
+    from navlab.sim.env import NavEnv
+    from navlab.sim.expert import make_expert
 
     env = NavEnv(go1_env.config, default_planner_config(), privileged=True,
                  body_config=go1_env.body.config)

@@ -5,8 +5,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab.locomotion import weights as wlib
-from navlab.locomotion.joystick import CRITIC_DIM, METRIC_KEYS, JoystickEnv, default_joystick_config, sample_command
+from navlab.sim.locomotion import weights as wlib
+from navlab.sim.locomotion.joystick import CRITIC_DIM, METRIC_KEYS, JoystickEnv, default_joystick_config, sample_command
 
 
 def test_command_sampling_covers_zero_yaw_and_the_box():
@@ -37,7 +37,7 @@ def test_joystick_env_steps_finite_with_named_reward_terms():
 
 @pytest.mark.slow
 def test_tiny_ppo_run_writes_a_loadable_policy_with_its_record(tmp_path):
-    from navlab.locomotion.train import default_loco_config, train
+    from navlab.sim.locomotion.train import default_loco_config, train
 
     cfg = default_loco_config().replace(num_envs=8, unroll_length=8, num_minibatches=2, update_epochs=2,
                                         policy_hidden=(16, 16), value_hidden=(16, 16), iterations_per_chunk=2)
@@ -58,7 +58,7 @@ def test_tiny_ppo_run_writes_a_loadable_policy_with_its_record(tmp_path):
 
 @pytest.mark.slow
 def test_tracking_report_writes_table_plot_and_json(tmp_path):
-    from navlab.locomotion.report import REGIONS, write_report
+    from navlab.sim.locomotion.report import REGIONS, write_report
 
     path = tmp_path / "p.npz"
     wlib.save_policy(path, wlib.untrained_policy(hidden=(16,)))
@@ -74,7 +74,7 @@ def test_tracking_report_writes_table_plot_and_json(tmp_path):
 
 @pytest.mark.slow
 def test_time_limit_stops_early_and_still_leaves_a_recorded_policy(tmp_path):
-    from navlab.locomotion.train import default_loco_config, train
+    from navlab.sim.locomotion.train import default_loco_config, train
 
     cfg = default_loco_config().replace(num_envs=4, unroll_length=4, num_minibatches=2, update_epochs=1,
                                         policy_hidden=(8,), value_hidden=(8,), iterations_per_chunk=1)

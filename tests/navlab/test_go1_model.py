@@ -6,8 +6,8 @@ import jax.numpy as jnp
 import mujoco
 import numpy as np
 
-from navlab.bodies import go1_model as gm
-from navlab.locomotion import physics as ph
+from navlab.sim.bodies import go1_model as gm
+from navlab.sim.locomotion import physics as ph
 
 
 def test_only_foot_floor_pairs_can_collide():
@@ -73,7 +73,7 @@ def test_mjx_import_writes_nothing_to_stdout():
     from pathlib import Path
 
     root = Path(__file__).resolve().parents[2]
-    code = "from navlab.bodies.go1_model import put_go1; put_go1(); print('', end='')"
+    code = "from navlab.sim.bodies.go1_model import put_go1; put_go1(); print('', end='')"
     r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120,
                        env={**__import__("os").environ, "PYTHONPATH": str(root), "JAX_PLATFORMS": "cpu"})
     assert r.returncode == 0, r.stderr

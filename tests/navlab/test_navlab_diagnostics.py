@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import components, pipeline
-from navlab import diagnostics as D
-from navlab.env import make_env
-from navlab.evaluation import EvalConfig, evaluation_set, rollout
-from navlab.jobs import JobQueue
+from navlab.lab import components, pipeline
+from navlab.lab import diagnostics as D
+from navlab.sim.env import make_env
+from navlab.sim.evaluation import EvalConfig, evaluation_set, rollout
+from navlab.lab.jobs import JobQueue
 from tests.navlab.diag_support import registry  # noqa: F401  (a fixture)
 from tests.navlab.diag_support import finished_train_job, run_in_process, tiny_config, tiny_params
 

@@ -4,9 +4,9 @@ import numpy as np
 import pytest
 
 from navlab import body_names, make_body, make_env
-from navlab.config import default_config, max_trees_for, validate_density
-from navlab.env import COLLISION, INVALID_ACTION, RUNNING
-from navlab.errors import DensityError, UnknownBodyError
+from navlab.sim.config import default_config, max_trees_for, validate_density
+from navlab.sim.env import COLLISION, INVALID_ACTION, RUNNING
+from navlab.sim.errors import DensityError, UnknownBodyError
 
 
 def test_same_key_same_episode(env, jit_reset):
@@ -44,7 +44,7 @@ def test_nan_action_ends_episode_as_invalid(env, jit_reset):
 
 def test_collision_with_wall_terminates_and_frozen_step(env):
     s = env.reset(jax.random.PRNGKey(3))
-    from navlab.bodies import KinematicState
+    from navlab.sim.bodies import KinematicState
     s = s.replace(body=KinematicState(pos=jnp.array([0.32, 15.0]), yaw=jnp.float32(np.pi), vel=jnp.array([1.0, 0, 0])))
     s = env.step(s, jnp.array([1.0, 0.0, 0.0]))
     assert int(s.outcome) == COLLISION and bool(s.done)
@@ -87,7 +87,7 @@ def test_density_is_traced_one_program():
 
 
 def test_step_autoreset_restarts_in_place_and_keeps_the_outcome(env):
-    from navlab.bodies import KinematicState
+    from navlab.sim.bodies import KinematicState
     s = env.reset(jax.random.PRNGKey(3))
     s = s.replace(body=KinematicState(pos=jnp.array([0.32, 15.0]), yaw=jnp.float32(np.pi), vel=jnp.array([1.0, 0, 0])))
     s = env.step(s, jnp.array([0.5, 0.0, 0.0]))  # one running step first: t = 1 (still clear of the wall)

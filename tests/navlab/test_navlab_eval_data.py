@@ -2,8 +2,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import datasets, evaluation
-from navlab.errors import DatasetError, EpisodesError, PolicyError, DensityError
+from navlab.sim import datasets, evaluation
+from navlab.sim.errors import DatasetError, EpisodesError, PolicyError, DensityError
 
 # sha256 of the fixed evaluation episodes (6 densities x 100, NumPy PCG64 seed EVAL_SEED): the same on
 # every backend and jax version; it changes only if the sampler, the seed or the padding changes.
@@ -126,7 +126,7 @@ def test_dataset_wrong_hash_and_truncation(small_ds, tmp_path):
 
 
 def test_render_png(tmp_path):
-    from navlab.render import render_episode
+    from navlab.sim.render import render_episode
     es = evaluation.evaluation_set()
     ep = es["episodes"]
     p = np.stack([np.asarray(ep.start[0]), np.asarray(ep.goal[0])])

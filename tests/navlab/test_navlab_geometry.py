@@ -4,8 +4,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import forest, lidar
-from navlab.config import default_config
+from navlab.sim import forest, lidar
+from navlab.sim.config import default_config
 
 CFG = default_config()
 

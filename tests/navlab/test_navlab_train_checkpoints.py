@@ -1,4 +1,4 @@
-"""navlab.checkpoints: exact round trip, content hash, refusal of another network or config."""
+"""navlab.sim.checkpoints: exact round trip, content hash, refusal of another network or config."""
 
 import dataclasses
 
@@ -8,9 +8,9 @@ import numpy as np
 import optax
 import pytest
 
-from navlab.checkpoints import load_checkpoint, read_checkpoint_meta, save_checkpoint
-from navlab.nets import NetworkSpec, make_network
-from navlab.train.errors import CheckpointError, CheckpointMismatchError
+from navlab.sim.checkpoints import load_checkpoint, read_checkpoint_meta, save_checkpoint
+from navlab.sim.nets import NetworkSpec, make_network
+from navlab.sim.train.errors import CheckpointError, CheckpointMismatchError
 
 SPEC = NetworkSpec(hidden=(8, 4))
 

@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab.nets import NetworkSpec, unit_to_command
-from navlab.train import bc, dagger
-from navlab.train.common import LoopConfig
+from navlab.sim.nets import NetworkSpec, unit_to_command
+from navlab.sim.train import bc, dagger
+from navlab.sim.train.common import LoopConfig
 
 EVAL_EPISODES = 10
 
@@ -23,7 +23,7 @@ def random_policy(params, obs):
 @pytest.mark.slow
 def test_collector_labels_every_visited_state_with_the_expert():
     from navlab import make_env
-    from navlab.expert import make_expert
+    from navlab.sim.expert import make_expert
 
     env = make_env(privileged=True)
     collect = dagger.make_collector(env, lambda p, obs: jnp.zeros(obs.shape[:-1] + (3,)), 40, 4)
@@ -38,7 +38,7 @@ def test_collector_labels_every_visited_state_with_the_expert():
 
 @pytest.mark.slow
 def test_dagger_beats_random_and_reports_rounds(capsys):
-    from navlab.evaluation import evaluate
+    from navlab.sim.evaluation import evaluate
 
     initial = dagger.expert_dataset(jax.random.PRNGKey(1), 8, max_steps=1500)
     cfg = dagger.DAggerConfig(rounds=2, beta0=0.5, beta_decay=0.5, episodes_per_round=16, bc=dataclasses.replace(

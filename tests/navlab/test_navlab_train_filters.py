@@ -1,4 +1,4 @@
-"""navlab.filters: the collision-cone filter never speeds the robot up toward an obstacle."""
+"""navlab.sim.filters: the collision-cone filter never speeds the robot up toward an obstacle."""
 
 import math
 
@@ -7,9 +7,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import filters
-from navlab.nets import CMD_HIGH, CMD_LOW
-from navlab.train.errors import ConfigError
+from navlab.sim import filters
+from navlab.sim.nets import CMD_HIGH, CMD_LOW
+from navlab.sim.train.errors import ConfigError
 
 CFG = filters.CollisionConeConfig()
 FILTER = jax.jit(filters.collision_cone_filter, static_argnums=2)

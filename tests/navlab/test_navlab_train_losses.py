@@ -1,4 +1,4 @@
-"""Loss functions of navlab.losses on hand-computed cases (arithmetic in the comments)."""
+"""Loss functions of navlab.sim.losses on hand-computed cases (arithmetic in the comments)."""
 
 import math
 
@@ -6,7 +6,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import losses
+from navlab.sim import losses
 
 
 def test_bc_mse_sums_dims_and_averages_rows():

@@ -1,4 +1,4 @@
-"""Networks of navlab.nets: shapes, output ranges, attention gate, normaliser, bad specs."""
+"""Networks of navlab.sim.nets: shapes, output ranges, attention gate, normaliser, bad specs."""
 
 import dataclasses
 
@@ -7,8 +7,8 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import nets
-from navlab.train.errors import ConfigError
+from navlab.sim import nets
+from navlab.sim.train.errors import ConfigError
 
 OBS = jax.random.uniform(jax.random.PRNGKey(1), (5, 75))
 

@@ -11,9 +11,9 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab.nets import NetworkSpec, command_to_unit
-from navlab.train import ppo
-from navlab.train.errors import ConfigError
+from navlab.sim.nets import NetworkSpec, command_to_unit
+from navlab.sim.train import ppo
+from navlab.sim.train.errors import ConfigError
 
 
 def test_reward_terms_hand_case():
@@ -84,8 +84,8 @@ def test_ppo_learns_contextual_bandit_and_privileged_critic_shapes():
 
 
 def test_dagger_pieces():
-    from navlab.train import dagger
-    from navlab.train.errors import DatasetError
+    from navlab.sim.train import dagger
+    from navlab.sim.train.errors import DatasetError
 
     cfg = dagger.DAggerConfig(beta0=1.0, beta_decay=0.5)
     assert [dagger.beta_for_round(cfg, r) for r in range(3)] == [1.0, 0.5, 0.25]
@@ -113,26 +113,26 @@ def random_policy(params, obs):
     del params
     seed = jax.lax.bitcast_convert_type(jnp.sum(obs * jnp.arange(1.0, 76.0)), jnp.uint32)
     u = jax.random.uniform(jax.random.PRNGKey(seed), (3,), minval=-1.0, maxval=1.0)
-    from navlab.nets import unit_to_command
+    from navlab.sim.nets import unit_to_command
     return unit_to_command(u)
 
 
 @pytest.fixture(scope="module")
 def random_baseline():
-    from navlab.evaluation import evaluate
+    from navlab.sim.evaluation import evaluate
 
     return evaluate(random_policy, {}, episodes=EVAL_EPISODES)
 
 
 def test_reward_terms_sum_as_configured():
     from navlab import make_env
-    from navlab.config import default_config as env_default
+    from navlab.sim.config import default_config as env_default
 
     env = make_env(env_default().replace(max_trees=80))
     B = 32
     s = jax.vmap(env.reset)(jax.random.split(jax.random.PRNGKey(3), B))
     cmd = jax.random.uniform(jax.random.PRNGKey(4), (B, 3), minval=-1.0, maxval=1.0)
-    from navlab.nets import unit_to_command
+    from navlab.sim.nets import unit_to_command
     step = jax.jit(jax.vmap(env.step))
     for _ in range(20):  # a few steps so prev command, progress and smoothness are non-trivial
         s = step(s, unit_to_command(cmd))
@@ -184,8 +184,8 @@ def test_rollout_autoresets_and_metrics_sum():
 
 
 def _train_and_eval(privileged: bool, total_steps: int, capsys, random_baseline):
-    from navlab.evaluation import evaluate
-    from navlab.train.common import fit
+    from navlab.sim.evaluation import evaluate
+    from navlab.sim.train.common import fit
 
     cfg = dataclasses.replace(ppo.default_config(privileged=privileged), **SMALL, num_envs=64,
                               total_steps=total_steps, updates_per_chunk=25)
@@ -214,7 +214,7 @@ def test_ppo_privileged_learns_to_navigate(capsys, random_baseline):
 
 @pytest.mark.slow
 def test_ppo_resume_is_bit_identical(tmp_path):
-    from navlab.train.common import fit
+    from navlab.sim.train.common import fit
 
     cfg = dataclasses.replace(ppo.default_config(), **SMALL, num_envs=8, unroll_length=10, num_minibatches=2,
                               update_epochs=1, total_steps=8 * 10 * 6, updates_per_chunk=2, checkpoint_every_chunks=1)
@@ -239,9 +239,9 @@ def test_pipeline_trains_and_loads_online_paradigms(tmp_path, paradigm):
     import logging
     from types import SimpleNamespace
 
-    from navlab import pipeline
-    from navlab.anchors import anchor_config
-    from navlab.workspace import ExperimentConfig
+    from navlab.lab import pipeline
+    from navlab.lab.anchors import anchor_config
+    from navlab.lab.workspace import ExperimentConfig
 
     small = pipeline.trainer_config(anchor_config(paradigm, "small"))
     assert (small.total_steps, small.num_envs, small.privileged) == (400_000, 64, paradigm == "ppo-privileged")

@@ -12,11 +12,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab.checkpoints import read_checkpoint_meta
-from navlab.nets import CMD_HIGH, CMD_LOW, NetworkSpec, command_to_unit
-from navlab.train import bc, common, iql, trajectory
-from navlab.train.common import LoopConfig
-from navlab.train.errors import (CheckpointMismatchError, ConfigError, DatasetError, NonFiniteLossError,
+from navlab.sim.checkpoints import read_checkpoint_meta
+from navlab.sim.nets import CMD_HIGH, CMD_LOW, NetworkSpec, command_to_unit
+from navlab.sim.train import bc, common, iql, trajectory
+from navlab.sim.train.common import LoopConfig
+from navlab.sim.train.errors import (CheckpointMismatchError, ConfigError, DatasetError, NonFiniteLossError,
                                  TrainingError)
 
 TINY = NetworkSpec(hidden=(32, 32))

@@ -7,15 +7,15 @@ import base64
 
 import pytest
 
-from navlab.jobs import JobQueue
-from navlab.jobs.worker import Worker
+from navlab.lab.jobs import JobQueue
+from navlab.lab.jobs.worker import Worker
 from tests.navlab.diag_support import registry  # noqa: F401  (a fixture)
 from tests.navlab.diag_support import finished_train_job, run_in_process
 from tests.servers.test_navlab_server import Roles, make_card
 
 pytestmark = pytest.mark.anyio
 CARD = "pil-control-b1"
-PROBE = '''from navlab.components import register
+PROBE = '''from navlab.lab.components import register
 
 
 @register("diagnostic", "mean-speed", params={"episodes": "episodes per density"})

@@ -6,10 +6,10 @@ import os
 
 import pytest
 
-from navlab.anchors import anchor_config, parse_anchor
-from navlab.envelope import check
-from navlab.review import ReviewBook, ReviewError
-from navlab.workspace import MAX_FILE_BYTES, WorkspaceError, Workspaces
+from navlab.lab.anchors import anchor_config, parse_anchor
+from navlab.lab.envelope import check
+from navlab.lab.review import ReviewBook, ReviewError
+from navlab.lab.workspace import MAX_FILE_BYTES, WorkspaceError, Workspaces
 
 EVAL = "e" * 64
 
@@ -110,11 +110,11 @@ def test_changed_evaluation_hash_fails(ws):
 
 
 def test_plugins_touching_the_simulation_fail(ws):
-    ws.write_file("pil-b1", "plugins/ok.py", "import numpy as np\nfrom navlab.components import register\n")
+    ws.write_file("pil-b1", "plugins/ok.py", "import numpy as np\nfrom navlab.lab.components import register\n")
     assert envelope(ws).passed
-    ws.write_file("pil-b1", "plugins/bad.py", "from navlab.env import NavEnv\nimport navlab\nnavlab.env = None\n")
+    ws.write_file("pil-b1", "plugins/bad.py", "from navlab.sim.env import NavEnv\nimport navlab.sim\nnavlab.sim.env = None\n")
     [failure] = envelope(ws).failures()
-    assert failure.name == "plugins" and "imports navlab.env" in failure.why and "assigns to navlab.env" in failure.why
+    assert failure.name == "plugins" and "imports navlab.sim.env" in failure.why and "assigns to navlab.sim.env" in failure.why
 
 
 def test_approval_binds_to_the_content_hash(ws, tmp_path):

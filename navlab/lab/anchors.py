@@ -1,0 +1,72 @@
+"""The five paradigm streams and their anchor configurations (the parent of every first card).
+
+Each stream has a paper-scale anchor (ARCHITECTURE.md §4, paper appendix B), a small one that
+trains in minutes on a CPU, and a tiny one for tests (seconds of training; the evaluation sweep is
+the pinned one at every scale). A workspace's parent names one as ``anchor:<stream>`` or
+``anchor:<stream>@small`` / ``@tiny``. Trainer fields are overrides of the paradigm's defaults.
+"""
+
+from __future__ import annotations
+
+from navlab.lab.workspace import DatasetSpec, ExperimentConfig, WorkspaceError
+
+STREAMS = {
+    "pil-control": "pil-control",
+    "pil-trajectory": "pil-trajectory",
+    "iql": "iql",
+    "ppo": "ppo",
+    "ppo-privileged": "ppo-privileged",
+}
+SCALES = ("paper", "small", "tiny")
+TRANSITIONS = {"paper": 8_650_000, "small": 60_000, "tiny": 10_000}
+
+# Steps and batch sizes of appendix B (paper) and of a CPU run of minutes (small).
+_TRAINER = {
+    ("pil-control", "paper"): {"steps": 600_000, "batch_size": 512},
+    ("pil-control", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 300},
+    ("pil-trajectory", "paper"): {"steps": 600_000, "batch_size": 1024},
+    ("pil-trajectory", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 300},
+    ("iql", "paper"): {"steps": 600_000, "batch_size": 256},
+    ("iql", "small"): {"steps": 3_000, "batch_size": 256, "warmup_steps": 100},
+    ("pil-control", "tiny"): {"steps": 300, "batch_size": 128, "warmup_steps": 30},
+    ("pil-trajectory", "tiny"): {"steps": 300, "batch_size": 128, "warmup_steps": 30},
+    ("iql", "tiny"): {"steps": 300, "batch_size": 128, "warmup_steps": 30},
+    ("ppo", "tiny"): {"total_steps": 50_000, "num_envs": 32},
+    ("ppo-privileged", "tiny"): {"total_steps": 50_000, "num_envs": 32},
+    ("ppo", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
+    ("ppo", "small"): {"total_steps": 400_000, "num_envs": 64},
+    ("ppo-privileged", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
+    ("ppo-privileged", "small"): {"total_steps": 400_000, "num_envs": 64},
+}
+
+
+# Demonstrations of the PIL-control and IQL anchors: the executed command carries Gaussian noise
+# (std vx 0.3 m/s, vy 0, vyaw 0.5 rad/s) while labels stay the expert's (DART). On clean expert
+# data the student copies its own command history and drifts into trees (composite 34.0 at paper
+# scale on an H100); with this noise it reaches 84.6 (benchmarks/README.md, "PIL control").
+ANCHOR_ACTION_NOISE = {"pil-control": (0.3, 0.0, 0.5), "iql": (0.3, 0.0, 0.5)}
+
+
+def parse_anchor(ref: str) -> tuple[str, str]:
+    """'anchor:ppo@small' -> ('ppo', 'small'); the scale defaults to 'paper'."""
+    body = ref.removeprefix("anchor:")
+    stream, _, scale = body.partition("@")
+    scale = scale or "paper"
+    if stream not in STREAMS or scale not in SCALES:
+        raise WorkspaceError(f"unknown anchor {ref!r}; anchors are 'anchor:<stream>[@small|@tiny]' with stream one "
+                             f"of {', '.join(STREAMS)}")
+    return stream, scale
+
+
+def anchor_config(stream: str, scale: str = "paper") -> ExperimentConfig:
+    """The anchor configuration of `stream` at `scale` ('paper', 'small' or 'tiny')."""
+    stream, scale = parse_anchor(f"anchor:{stream}@{scale}")
+    offline = STREAMS[stream] in ("pil-control", "pil-trajectory", "iql")
+    transitions = TRANSITIONS[scale]
+    return ExperimentConfig(
+        stream=stream,
+        paradigm=STREAMS[stream],
+        dataset=DatasetSpec(transitions=transitions if offline else 1000,
+                            action_noise=ANCHOR_ACTION_NOISE.get(stream, (0.0, 0.0, 0.0))),
+        trainer=dict(_TRAINER[(stream, scale)]),
+    )

@@ -1,0 +1,317 @@
+"""`JobQueue`: jobs, their progress and artefacts in the lab's ``navlab.db``.
+
+States: queued -> running -> succeeded | failed | cancelled (a failed job can be requeued, which
+counts another attempt). Every state change is one ``BEGIN IMMEDIATE`` transaction, so several
+workers and servers can share one lab. A running job carries its worker's pid and a heartbeat; a
+job whose worker died is found by `reap` and marked failed, never left running.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import sqlite3
+import time
+from collections.abc import Iterator
+from contextlib import contextmanager
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Any, Literal
+
+from pydantic import BaseModel, Field
+
+from navlab.sim.files import sha256_file
+from navlab.lab.jobs.errors import JobStateError, UnknownJobError
+from navlab.lab.jobs.handlers import target_of
+
+State = Literal["queued", "running", "succeeded", "failed", "cancelled"]
+FINISHED = ("succeeded", "failed", "cancelled")
+HEARTBEAT_TIMEOUT_S = 15.0
+
+_SCHEMA = """
+CREATE TABLE IF NOT EXISTS jobs (
+    id TEXT PRIMARY KEY,
+    kind TEXT NOT NULL,
+    target TEXT NOT NULL,
+    card_id TEXT,
+    spec TEXT NOT NULL,
+    depends_on TEXT NOT NULL DEFAULT '[]',
+    state TEXT NOT NULL,
+    attempts INTEGER NOT NULL DEFAULT 0,
+    created REAL NOT NULL,
+    started REAL,
+    finished REAL,
+    worker TEXT,
+    pid INTEGER,
+    heartbeat REAL,
+    cancel_requested INTEGER NOT NULL DEFAULT 0,
+    fraction REAL,
+    message TEXT,
+    rate REAL,
+    eta_s REAL,
+    progress_at REAL,
+    result TEXT,
+    error TEXT,
+    device TEXT
+);
+CREATE INDEX IF NOT EXISTS jobs_state ON jobs(state, created);
+CREATE INDEX IF NOT EXISTS jobs_card ON jobs(card_id);
+CREATE TABLE IF NOT EXISTS artefacts (
+    job_id TEXT NOT NULL,
+    kind TEXT NOT NULL,
+    path TEXT NOT NULL,
+    sha256 TEXT NOT NULL,
+    bytes INTEGER NOT NULL,
+    PRIMARY KEY (job_id, path)
+);
+"""
+
+
+class Progress(BaseModel):
+    fraction: float | None = Field(None, description="0..1")
+    message: str | None = None
+    rate: float | None = Field(None, description="units per second, as the job reports them")
+    eta_s: float | None = None
+    at: str | None = Field(None, description="when the job last reported")
+
+
+class Artefact(BaseModel):
+    kind: str
+    path: str
+    sha256: str
+    bytes: int
+
+
+class Job(BaseModel):
+    id: str
+    kind: str
+    card_id: str | None
+    spec: dict[str, Any]
+    depends_on: list[str]
+    state: State
+    attempts: int
+    created: str
+    started: str | None
+    finished: str | None
+    worker: str | None
+    pid: int | None
+    cancel_requested: bool
+    progress: Progress
+    result: dict[str, Any] | None
+    error: str | None
+    device: str | None
+    log_path: str
+    artefacts: list[Artefact] = Field(default_factory=list)
+
+
+def _iso(t: float | None) -> str | None:
+    return None if t is None else datetime.fromtimestamp(t, timezone.utc).isoformat(timespec="milliseconds")
+
+
+def pid_alive(pid: int | None) -> bool:
+    if not pid:
+        return False
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    # A zombie child still answers kill(0); treat it as dead.
+    try:
+        with open(f"/proc/{pid}/stat") as fh:
+            return fh.read().split(")")[-1].split()[0] != "Z"
+    except OSError:
+        return True
+
+
+class JobQueue:
+    """The lab's job queue. `JobQueue(lab_root)` opens (or creates) ``navlab.db`` and ``runs/``."""
+
+    def __init__(self, lab_root: str | Path, *, db_name: str = "navlab.db"):
+        self.root = Path(lab_root)
+        self.runs = self.root / "runs"
+        self.runs.mkdir(parents=True, exist_ok=True)
+        self.conn = sqlite3.connect(self.root / db_name, timeout=60, isolation_level=None, check_same_thread=False)
+        self.conn.row_factory = sqlite3.Row
+        self.conn.execute("PRAGMA journal_mode=WAL")
+        self.conn.execute("PRAGMA busy_timeout=60000")
+        self.conn.executescript(_SCHEMA)
+
+    @contextmanager
+    def _tx(self) -> Iterator[sqlite3.Connection]:
+        self.conn.execute("BEGIN IMMEDIATE")
+        try:
+            yield self.conn
+        except BaseException:
+            self.conn.execute("ROLLBACK")
+            raise
+        self.conn.execute("COMMIT")
+
+    def log_path(self, job_id: str) -> Path:
+        return self.runs / job_id / "log.txt"
+
+    # -- submit and read -------------------------------------------------------------------------
+
+    def submit(self, kind: str, spec: dict[str, Any] | None = None, *, card_id: str | None = None,
+               depends_on: list[str] | None = None) -> Job:
+        """Queue a job of `kind` (its handler must be registered); returns it at once."""
+        target = target_of(kind)
+        deps = list(depends_on or [])
+        with self._tx() as c:
+            for dep in deps:
+                if c.execute("SELECT 1 FROM jobs WHERE id = ?", (dep,)).fetchone() is None:
+                    raise UnknownJobError(f"job depends on {dep!r}, which does not exist; submit that job first")
+            n = c.execute("SELECT COUNT(*) FROM jobs").fetchone()[0] + 1
+            job_id = f"job-{n:05d}-{os.urandom(2).hex()}"
+            c.execute(
+                "INSERT INTO jobs (id, kind, target, card_id, spec, depends_on, state, created) "
+                "VALUES (?, ?, ?, ?, ?, ?, 'queued', ?)",
+                (job_id, kind, target, card_id, json.dumps(spec or {}, sort_keys=True), json.dumps(deps), time.time()),
+            )
+        (self.runs / job_id).mkdir(parents=True, exist_ok=True)
+        return self.get(job_id)
+
+    def _row(self, job_id: str) -> sqlite3.Row:
+        row = self.conn.execute("SELECT * FROM jobs WHERE id = ?", (job_id,)).fetchone()
+        if row is None:
+            raise UnknownJobError(f"no job {job_id!r}; list jobs with the queue (nav_queue) to find its id")
+        return row
+
+    def _job(self, row: sqlite3.Row) -> Job:
+        arts = self.conn.execute("SELECT kind, path, sha256, bytes FROM artefacts WHERE job_id = ? ORDER BY path",
+                                 (row["id"],)).fetchall()
+        return Job(
+            id=row["id"], kind=row["kind"], card_id=row["card_id"], spec=json.loads(row["spec"]),
+            depends_on=json.loads(row["depends_on"]), state=row["state"], attempts=row["attempts"],
+            created=_iso(row["created"]), started=_iso(row["started"]), finished=_iso(row["finished"]),
+            worker=row["worker"], pid=row["pid"], cancel_requested=bool(row["cancel_requested"]),
+            progress=Progress(fraction=row["fraction"], message=row["message"], rate=row["rate"],
+                              eta_s=row["eta_s"], at=_iso(row["progress_at"])),
+            result=json.loads(row["result"]) if row["result"] else None, error=row["error"], device=row["device"],
+            log_path=str(self.log_path(row["id"])), artefacts=[Artefact(**dict(a)) for a in arts],
+        )
+
+    def get(self, job_id: str) -> Job:
+        return self._job(self._row(job_id))
+
+    def target(self, job_id: str) -> str:
+        return self._row(job_id)["target"]
+
+    def list(self, *, state: str | None = None, card_id: str | None = None, limit: int = 50,
+             offset: int = 0) -> tuple[list[Job], int]:
+        """Jobs, newest first, with the total count that matched."""
+        where, args = [], []
+        if state:
+            where.append("state = ?")
+            args.append(state)
+        if card_id:
+            where.append("card_id = ?")
+            args.append(card_id)
+        clause = (" WHERE " + " AND ".join(where)) if where else ""
+        total = self.conn.execute(f"SELECT COUNT(*) FROM jobs{clause}", args).fetchone()[0]
+        rows = self.conn.execute(f"SELECT * FROM jobs{clause} ORDER BY created DESC, id DESC LIMIT ? OFFSET ?",
+                                 [*args, limit, offset]).fetchall()
+        return [self._job(r) for r in rows], total
+
+    def counts(self) -> dict[str, int]:
+        return {r[0]: r[1] for r in self.conn.execute("SELECT state, COUNT(*) FROM jobs GROUP BY state")}
+
+    def tail(self, job_id: str, lines: int = 50) -> str:
+        self._row(job_id)
+        path = self.log_path(job_id)
+        if not path.exists():
+            return ""
+        with open(path, "rb") as fh:
+            fh.seek(0, os.SEEK_END)
+            size = fh.tell()
+            fh.seek(max(0, size - 256 * 1024))
+            text = fh.read().decode("utf-8", errors="replace")
+        return "\n".join(text.splitlines()[-lines:])
+
+    # -- worker side -------------------------------------------------------------------------------
+
+    def claim(self, worker: str, pid: int, device: str | None = None) -> Job | None:
+        """Take the oldest queued job whose dependencies succeeded; a failed dependency fails it."""
+        with self._tx() as c:
+            for row in c.execute("SELECT * FROM jobs WHERE state = 'queued' ORDER BY created, id").fetchall():
+                deps = json.loads(row["depends_on"])
+                states = {d: c.execute("SELECT state FROM jobs WHERE id = ?", (d,)).fetchone()[0] for d in deps}
+                bad = [d for d, s in states.items() if s in ("failed", "cancelled")]
+                if bad:
+                    c.execute("UPDATE jobs SET state = 'failed', finished = ?, error = ? WHERE id = ?",
+                              (time.time(), f"dependency {bad[0]} {states[bad[0]]}; relaunch it first", row["id"]))
+                    continue
+                if any(s != "succeeded" for s in states.values()):
+                    continue
+                now = time.time()
+                c.execute("UPDATE jobs SET state = 'running', attempts = attempts + 1, started = ?, finished = NULL, "
+                          "worker = ?, pid = ?, heartbeat = ?, device = ?, error = NULL, result = NULL, "
+                          "cancel_requested = 0 WHERE id = ?", (now, worker, pid, now, device, row["id"]))
+                return self.get(row["id"])
+        return None
+
+    def heartbeat(self, job_id: str, pid: int) -> bool:
+        """Refresh a running job's heartbeat; True if cancellation was requested."""
+        self.conn.execute("UPDATE jobs SET heartbeat = ?, pid = ? WHERE id = ? AND state = 'running'",
+                          (time.time(), pid, job_id))
+        return bool(self._row(job_id)["cancel_requested"])
+
+    def report_progress(self, job_id: str, fraction: float | None = None, message: str | None = None,
+                        rate: float | None = None, eta_s: float | None = None) -> None:
+        if fraction is not None:
+            fraction = min(1.0, max(0.0, float(fraction)))
+        self.conn.execute("UPDATE jobs SET fraction = ?, message = ?, rate = ?, eta_s = ?, progress_at = ? "
+                          "WHERE id = ? AND state = 'running'", (fraction, message, rate, eta_s, time.time(), job_id))
+
+    def add_artefact(self, job_id: str, path: Path, kind: str) -> Artefact:
+        path = Path(path)
+        art = Artefact(kind=kind, path=str(path), sha256=sha256_file(path), bytes=path.stat().st_size)
+        self.conn.execute("INSERT OR REPLACE INTO artefacts (job_id, kind, path, sha256, bytes) VALUES (?, ?, ?, ?, ?)",
+                          (job_id, art.kind, art.path, art.sha256, art.bytes))
+        return art
+
+    def finish(self, job_id: str, state: State, *, result: dict | None = None, error: str | None = None) -> Job:
+        """Record the end of a running job (the first finisher wins; later calls change nothing)."""
+        with self._tx() as c:
+            c.execute("UPDATE jobs SET state = ?, finished = ?, result = ?, error = ?, pid = NULL "
+                      "WHERE id = ? AND state = 'running'",
+                      (state, time.time(), json.dumps(result) if result is not None else None, error, job_id))
+        return self.get(job_id)
+
+    def reap(self, *, timeout_s: float = HEARTBEAT_TIMEOUT_S) -> list[str]:
+        """Mark running jobs whose worker is gone (dead pid or stale heartbeat) as failed."""
+        reaped = []
+        now = time.time()
+        for row in self.conn.execute("SELECT id, pid, heartbeat, worker FROM jobs WHERE state = 'running'").fetchall():
+            stale = row["heartbeat"] is None or now - row["heartbeat"] > timeout_s
+            if stale or not pid_alive(row["pid"]):
+                error = (f"worker {row['worker']} died (pid {row['pid']} gone or silent for more than "
+                         f"{timeout_s:.0f} s); see the job log, then relaunch")
+                job = self.finish(row["id"], "failed", error=error)
+                if job.state == "failed":
+                    reaped.append(row["id"])
+        return reaped
+
+    # -- user side -------------------------------------------------------------------------------
+
+    def cancel(self, job_id: str) -> Job:
+        """Cancel a queued job at once, or ask the worker of a running job to end its process group."""
+        row = self._row(job_id)
+        if row["state"] in FINISHED:
+            raise JobStateError(f"job {job_id!r} already {row['state']}; only queued or running jobs can be cancelled")
+        with self._tx() as c:
+            c.execute("UPDATE jobs SET state = 'cancelled', finished = ?, error = 'cancelled before it ran' "
+                      "WHERE id = ? AND state = 'queued'", (time.time(), job_id))
+            c.execute("UPDATE jobs SET cancel_requested = 1 WHERE id = ? AND state = 'running'", (job_id,))
+        return self.get(job_id)
+
+    def requeue(self, job_id: str) -> Job:
+        """Queue a failed or cancelled job again (a new attempt of the same spec)."""
+        row = self._row(job_id)
+        if row["state"] not in ("failed", "cancelled"):
+            raise JobStateError(f"job {job_id!r} is {row['state']}; only failed or cancelled jobs can be relaunched")
+        with self._tx() as c:
+            c.execute("UPDATE jobs SET state = 'queued', finished = NULL, pid = NULL, cancel_requested = 0, "
+                      "fraction = NULL, message = NULL, rate = NULL, eta_s = NULL WHERE id = ?", (job_id,))
+        return self.get(job_id)

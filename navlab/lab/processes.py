@@ -1,0 +1,46 @@
+"""How the lab starts Python child processes (workers, job runners, plugin checks).
+
+A child imports nodrift from the source tree whatever its working directory, and runs in a folder
+of the lab (its run directory, a throwaway folder), never in the repository: libraries such as
+MuJoCo write files (MUJOCO_LOG.TXT) into the working directory.
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+from pathlib import Path
+
+PROJECT_ROOT = Path(__file__).resolve().parents[2]
+
+
+def child_env(**extra: str) -> dict[str, str]:
+    """This process's environment with the source tree first on PYTHONPATH, plus `extra`."""
+    path = os.pathsep.join(p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p)
+    return {**os.environ, "PYTHONPATH": path, **extra}
+
+
+def die_with_parent() -> None:
+    """preexec_fn: on Linux the child gets SIGKILL when its parent dies, so no orphan keeps a GPU."""
+    try:
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+    except OSError:
+        pass
+
+
+def run_python_check(code: str, *args: str, timeout_s: float = 60.0) -> str | None:
+    """Run `python -c code *args` in a throwaway folder; None when it exits 0, else what went wrong
+    (its last stderr line), phrased to follow the file's name: "raised at import: ..."."""
+    with tempfile.TemporaryDirectory(prefix="nodrift-check-") as tmp:
+        try:
+            done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
+                                  timeout=timeout_s, cwd=tmp, env=child_env(), stdin=subprocess.DEVNULL)
+        except subprocess.TimeoutExpired:
+            return f"did not finish importing within {timeout_s:g} s"
+    if done.returncode != 0:
+        return "raised at import: " + (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+    return None

@@ -1,0 +1,352 @@
+"""`NavLab`: one lab's workspaces, review gate, envelope and job queue, and the launch rules.
+
+This is what navlab's MCP tools call (one method each). Launch rules:
+
+- `launch(card)`: the workspace has a valid approval and passes the envelope, and the card is in
+  planning. The card is frozen (planning becomes immutable) before the first job; then data
+  (offline paradigms, reused when an identical dataset exists) -> train seed 1 -> evaluate seed 1.
+  The evaluation job writes its results into the card with provenance.
+- `launch_replicates(card)`: the remaining planned seeds, refused until seed 1 is evaluated, and
+  refused if it *cratered* unless overridden by the operator. A seed *craters* when its composite
+  is below half of the card's reference composite (the parent card's mean, or the stream anchor's),
+  or below 5 points when there is no reference: replication would not change the conclusion.
+- `relaunch(job)`: a failed or cancelled job again, refused unless a debug note was appended to the
+  card after the job ended.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+from pathlib import Path
+from typing import Any
+
+from pydantic import BaseModel
+
+from cards.store import CardStore
+from navlab.lab.anchors import anchor_config, parse_anchor
+from navlab.lab import components
+from navlab.lab.envelope import Check, EnvelopeReport, check
+from navlab.sim.errors import NavlabError
+from navlab.lab.jobs import Job, JobQueue
+from navlab.lab.processes import run_python_check
+from navlab.sim.sweep import eval_hash
+from navlab.lab.review import ApprovalStatus, Review, ReviewBook
+from navlab.lab.toolkit import Toolkit
+from navlab.lab.workspace import ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
+
+OFFLINE = ("pil-control", "pil-trajectory", "iql")
+CRATER_FRACTION = 0.5
+CRATER_FLOOR = 5.0
+
+
+class LaunchError(NavlabError):
+    """A launch, replicate or relaunch that the rules refuse."""
+
+
+class Launched(BaseModel):
+    card_id: str
+    seeds: list[int]
+    jobs: list[Job]
+    planning_hash: str | None = None
+    note: str = ""
+
+
+def launch_anchor_problems(queue: JobQueue, cards: CardStore, card_id: str | None = None) -> list:
+    """Cross-check the planning hash and chain head each launch recorded in navlab.db against the
+    cards: a forger who rewrote cards.db (and recomputed its hashes) cannot also match these."""
+    from cards.errors import UnknownCard
+    from cards.models import VerifyProblem
+
+    problems = []
+    for job in queue.list(card_id=card_id, limit=1_000_000)[0]:
+        planned = job.spec.get("card_planning_hash")
+        if not planned or not job.card_id:
+            continue
+        try:
+            card = cards.get(job.card_id)
+        except UnknownCard:
+            problems.append(VerifyProblem(subject=job.card_id, event_n=None, problem="anchor_missing",
+                                          detail=f"navlab job {job.id} launched card {job.card_id!r}, which is gone"))
+            continue
+        if card.planning_hash != planned:
+            problems.append(VerifyProblem(subject=job.card_id, event_n=None, problem="anchor_mismatch",
+                                          detail=f"navlab job {job.id} recorded planning hash {planned[:16]}… at "
+                                                 f"launch; the card's planning now hashes to {str(card.planning_hash)[:16]}…"))
+        head = job.spec.get("card_head_at_launch")
+        if head and head not in {e.hash for e in cards.events(job.card_id)}:
+            problems.append(VerifyProblem(subject=job.card_id, event_n=None, problem="anchor_mismatch",
+                                          detail=f"navlab job {job.id} recorded chain head {head[:16]}… at launch; "
+                                                 "no event of the card has that hash any more"))
+    return problems
+
+
+class NavLab:
+    def __init__(self, lab_root: str | Path, cards: CardStore):
+        self.root = Path(lab_root).resolve()
+        self.workspaces = Workspaces(self.root / "workspaces")
+        self.queue = JobQueue(self.root)
+        self.reviews = ReviewBook(self.root / "navlab.db")
+        self.toolkit = Toolkit(self.root)
+        self.cards = cards
+        self.queue.conn.execute("CREATE TABLE IF NOT EXISTS pins (name TEXT PRIMARY KEY, value TEXT NOT NULL)")
+
+    # -- workspaces ------------------------------------------------------------------------------
+
+    def create_workspace(self, card_id: str, parent: str) -> WorkspaceInfo:
+        """`parent` is a card id with a workspace, or 'anchor:<stream>[@small]'."""
+        self.cards.get(card_id)  # the card must exist
+        if parent.startswith("anchor:"):
+            stream, scale = parse_anchor(parent)
+            return self.workspaces.create(card_id, parent, anchor_config(stream, scale), None)
+        return self.workspaces.create(card_id, parent, self.workspaces.config(parent), self.workspaces.path(parent))
+
+    def set_config(self, card_id: str, changes: dict[str, Any]) -> ExperimentConfig:
+        """Edit a workspace's configuration; unknown components are refused and nothing is written."""
+        before = self.workspaces.config(card_id)
+        config = self.workspaces.set_config(card_id, changes)
+        try:
+            components.check_names(config, self.workspaces.path(card_id))
+        except components.ComponentError:
+            self.workspaces.write_config(card_id, before)
+            raise
+        return config
+
+    def plugin_import_problems(self, card_id: str) -> list[str]:
+        """Import each plugin in a throwaway process (never in the server); report those that raise."""
+        problems = []
+        for path in sorted((self.workspaces.path(card_id) / "plugins").glob("*.py")):
+            code = "import runpy, sys; runpy.run_path(sys.argv[1], run_name='nodrift_plugin_check')"
+            problem = run_python_check(code, str(path))
+            if problem:
+                problems.append(f"{path.name} {problem}")
+        return problems
+
+    def anchor_of(self, card_id: str) -> ExperimentConfig:
+        """The stream anchor a workspace descends from (for the dataset-size check)."""
+        seen = set()
+        parent, config = self.workspaces.parent(card_id)
+        while not parent.startswith("anchor:"):
+            if parent in seen:
+                raise WorkspaceError(f"workspace parents of {card_id!r} form a cycle")
+            seen.add(parent)
+            parent, config = self.workspaces.parent(parent)
+        return anchor_config(*parse_anchor(parent))
+
+    # -- envelope and review -------------------------------------------------------------------------
+
+    def pinned_eval_hash(self, current: str) -> str:
+        """The lab pins the evaluation hash the first time it checks an envelope."""
+        row = self.queue.conn.execute("SELECT value FROM pins WHERE name = 'eval_hash'").fetchone()
+        if row is None:
+            self.queue.conn.execute("INSERT OR IGNORE INTO pins VALUES ('eval_hash', ?)", (current,))
+            return current
+        return row[0]
+
+    def envelope(self, card_id: str) -> EnvelopeReport:
+        current = eval_hash()
+        report = check(self.workspaces.config(card_id), workspace=self.workspaces.path(card_id),
+                       anchor=self.anchor_of(card_id), eval_hash=current,
+                       pinned_eval_hash=self.pinned_eval_hash(current))
+        problems = self.plugin_import_problems(card_id)
+        report.checks.append(Check(name="plugins_import", passed=not problems,
+                                   why="; ".join(problems) or "every plugin imports cleanly (checked in a separate "
+                                                              "process)"))
+        report.passed = report.passed and not problems
+        return report
+
+    def review(self, card_id: str, decision: str, notes: str, reviewer: str) -> Review:
+        """Approve or reject; an approval needs a passing envelope. The notes reach the card's build notes
+        (at once for a frozen card; at launch, after the freeze, for a card in planning)."""
+        if decision == "approve":
+            report = self.envelope(card_id)
+            if not report.passed:
+                failed = "; ".join(f"{c.name}: {c.why}" for c in report.failures())
+                raise LaunchError(f"cannot approve {card_id!r}: the envelope fails ({failed}); reject it instead "
+                                  "with notes for the builder")
+        review = self.reviews.record(card_id, decision, self.workspaces.content_hash(card_id), notes, reviewer)
+        if self.cards.get(card_id).stage != "planning":
+            self.cards.append_note(card_id, {"kind": "build", "text": f"review: {decision} — {notes}"})
+        return review
+
+    def approval(self, card_id: str) -> ApprovalStatus:
+        return self.reviews.status(card_id, self.workspaces.content_hash(card_id))
+
+    # -- launching -----------------------------------------------------------------------------------
+
+    def _dataset_job(self, card_id: str, config: ExperimentConfig) -> str | None:
+        if config.paradigm not in OFFLINE:
+            return None
+        spec = {**config.dataset.model_dump(), "body": config.body}  # demonstrations on the card's body
+        key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
+        spec["dataset_dir"] = str(self.root / "datasets" / key)
+        for job in self.queue.list(state="succeeded", limit=10_000)[0] + self.queue.list(state="running")[0] + \
+                self.queue.list(state="queued")[0]:
+            if job.kind == "generate-data" and job.spec.get("dataset_dir") == spec["dataset_dir"]:
+                return job.id
+        return self.queue.submit("generate-data", spec, card_id=card_id).id
+
+    def _seed_jobs(self, card_id: str, config: ExperimentConfig, seed: int, data_job: str | None) -> list[Job]:
+        base = {"card_id": card_id, "seed": seed, "config": config.model_dump(mode="json"),
+                "workspace": str(self.workspaces.path(card_id)), "data_job": data_job}
+        train = self.queue.submit("train", base, card_id=card_id, depends_on=[data_job] if data_job else [])
+        evaluate = self.queue.submit("evaluate", {**base, "train_job": train.id}, card_id=card_id,
+                                     depends_on=[train.id])
+        return [train, evaluate]
+
+    def _require_launchable(self, card_id: str) -> ExperimentConfig:
+        status = self.approval(card_id)
+        if not status.approved:
+            raise LaunchError(f"card {card_id!r} cannot launch: {status.reason}")
+        report = self.envelope(card_id)
+        if not report.passed:
+            failed = "; ".join(f"{c.name}: {c.why}" for c in report.failures())
+            raise LaunchError(f"card {card_id!r} cannot launch: the envelope fails ({failed})")
+        return self.workspaces.config(card_id)
+
+    def launch(self, card_id: str) -> Launched:
+        card = self.cards.get(card_id)
+        if card.stage != "planning":
+            raise LaunchError(f"card {card_id!r} is in stage {card.stage!r}; nav_launch starts a card in planning "
+                              "(seeds 2 and 3 go through nav_launch_replicates)")
+        config = self._require_launchable(card_id)
+        seeds = card.design.seed_plan.seeds if card.design else config.seeds
+        card = self.cards.freeze(card_id)
+        # Build notes open at freeze, so the approving review reaches the card now.
+        review = self.approval(card_id).latest
+        self.cards.append_note(card_id, {"kind": "build", "text": f"review: approved by {review.reviewer} at "
+                                                                  f"{review.at} — {review.notes}"})
+        data_job = self._dataset_job(card_id, config)
+        jobs = ([self.queue.get(data_job)] if data_job else []) + self._seed_jobs(card_id, config, seeds[0], data_job)
+        for job in jobs:
+            self.cards.record_launch(card_id, job.id)
+        self._anchor_in_jobs(jobs, card.planning_hash, card.head_hash)
+        return Launched(card_id=card_id, seeds=[seeds[0]], jobs=[self.queue.get(j.id) for j in jobs],
+                        planning_hash=card.planning_hash)
+
+    def _anchor_in_jobs(self, jobs: list[Job], planning_hash: str | None, head: str) -> None:
+        # The freeze's planning hash and the card's chain head live in navlab.db too: an outside anchor.
+        for job in jobs:
+            spec = {**job.spec, "card_planning_hash": planning_hash, "card_head_at_launch": head}
+            self.queue.conn.execute("UPDATE jobs SET spec = ? WHERE id = ?", (json.dumps(spec, sort_keys=True), job.id))
+
+    def crater_reason(self, card_id: str, seed: int) -> str | None:
+        """Why the seed cratered (see the module docstring), or None when it did not."""
+        card = self.cards.get(card_id)
+        record = next((s for s in card.results.seeds if s.seed == seed), None)
+        if record is None:
+            return None
+        reference = None
+        if card.header.parent != "anchor":
+            parent = self.cards.get(card.header.parent)
+            reference = parent.results.statistics.composite.mean if parent.results.statistics else None
+        else:
+            anchor = self.cards.get_stream(card.header.stream).anchor
+            reference = anchor.composite if anchor else None
+        floor = CRATER_FRACTION * reference if reference else CRATER_FLOOR
+        if record.composite < floor:
+            return (f"seed {seed} composite {record.composite:.1f} is below {floor:.1f} "
+                    f"({'half the reference ' + format(reference, '.1f') if reference else 'the floor'})")
+        return None
+
+    def launch_replicates(self, card_id: str, *, override: bool = False) -> Launched:
+        card = self.cards.get(card_id)
+        seeds = card.design.seed_plan.seeds if card.design else [0, 1, 2]
+        first = seeds[0]
+        if not any(s.seed == first for s in card.results.seeds):
+            raise LaunchError(f"card {card_id!r}: seed {first} is not evaluated yet; replicates launch after it")
+        crater = self.crater_reason(card_id, first)
+        if crater and not override:
+            raise LaunchError(f"card {card_id!r} cratered: {crater}; replicates are refused (the operator may "
+                              "override)")
+        done = {s.seed for s in card.results.seeds}
+        queued = {j.spec.get("seed") for j in self.queue.list(card_id=card_id, limit=1000)[0] if j.kind == "train"}
+        todo = [s for s in seeds[1:] if s not in done and s not in queued]
+        if not todo:
+            raise LaunchError(f"card {card_id!r}: every planned seed is evaluated or queued already")
+        config = self._require_launchable(card_id)
+        data_job = self._dataset_job(card_id, config)
+        jobs = [j for seed in todo for j in self._seed_jobs(card_id, config, seed, data_job)]
+        for job in jobs:
+            self.cards.record_launch(card_id, job.id)
+        return Launched(card_id=card_id, seeds=todo, jobs=jobs, planning_hash=card.planning_hash,
+                        note=f"override: {crater}" if crater else "")
+
+    def relaunch(self, job_id: str) -> Job:
+        job = self.queue.get(job_id)
+        if job.state not in ("failed", "cancelled"):
+            raise LaunchError(f"job {job_id!r} is {job.state}; only failed or cancelled jobs are relaunched")
+        if job.card_id:
+            notes = self.cards.get(job.card_id).results.debug_notes
+            if not any(n.at > (job.finished or "") for n in notes):
+                raise LaunchError(f"job {job_id!r} failed at {job.finished}; append a debug note to card "
+                                  f"{job.card_id!r} (what failed, what you changed) before relaunching it")
+        return self.queue.requeue(job_id)
+
+    # -- diagnostics ---------------------------------------------------------------------------------
+
+    def diagnostic_names(self, card_id: str) -> dict[str, list[str]]:
+        """Diagnostics a diagnose job of `card_id` can run: built-in, promoted toolkit, the card's plugins
+        (read statically; nothing of the workspace is imported here)."""
+        import navlab.lab.diagnostics  # noqa: F401  (registers the built-ins; no JAX)
+
+        plugins = components.declared(self.workspaces.path(card_id)) if self.workspaces.path(card_id).is_dir() \
+            else set()
+        return {"built-in": sorted(c.name for c in components.listing("diagnostic") if c.source == "navlab"),
+                "toolkit": self.toolkit.promoted_names(),
+                "workspace": sorted(n for k, n in plugins if k == "diagnostic")}
+
+    def _train_job(self, card_id: str, seed: int, train_job: str | None) -> Job:
+        if train_job:
+            job = self.queue.get(train_job)
+            if job.kind != "train" or job.card_id != card_id:
+                raise LaunchError(f"job {train_job!r} is a {job.kind} job of card {job.card_id!r}; name a train job "
+                                  f"of card {card_id!r}")
+            return job
+        jobs = [j for j in self.queue.list(card_id=card_id, limit=10_000)[0]
+                if j.kind == "train" and j.spec.get("seed") == seed]
+        usable = [j for j in jobs if j.state == "succeeded"] or [j for j in jobs if j.state in ("queued", "running")]
+        if not usable:
+            seen = ", ".join(f"{j.id} seed {j.spec.get('seed')} {j.state}" for j in
+                             self.queue.list(card_id=card_id, limit=10_000)[0] if j.kind == "train")
+            raise LaunchError(f"card {card_id!r} has no succeeded, queued or running train job for seed {seed}; "
+                              f"its train jobs: {seen or 'none (launch the card first)'}")
+        return usable[0]
+
+    def diagnose(self, card_id: str, seed: int, diagnostic: str, params: dict[str, Any],
+                 train_job: str | None = None) -> Job:
+        """Queue a diagnose job on the checkpoint of the card's train job for `seed` (the newest succeeded
+        one, else one still queued or running, which it then waits for)."""
+        from navlab.lab.diagnostics import check_params
+
+        names = self.diagnostic_names(card_id)
+        if not any(diagnostic in group for group in names.values()):
+            listing = "; ".join(f"{k}: {', '.join(v) or 'none'}" for k, v in names.items())
+            raise components.ComponentError(f"unknown diagnostic {diagnostic!r}; registered: {listing}")
+        if diagnostic in names["built-in"] and diagnostic not in names["workspace"]:
+            check_params(components.get("diagnostic", diagnostic).factory, diagnostic, params)
+        train = self._train_job(card_id, seed, train_job)
+        spec = {"card_id": card_id, "seed": train.spec.get("seed", seed), "diagnostic": diagnostic,
+                "params": params, "train_job": train.id, "config": train.spec["config"],
+                "workspace": train.spec.get("workspace")}
+        return self.queue.submit("diagnose", spec, card_id=card_id, depends_on=[train.id])
+
+    def dashboard(self) -> str:
+        """Markdown: the queue, running jobs with progress, latest results per stream."""
+        counts = self.queue.counts()
+        lines = ["# navlab dashboard", "", "## Queue", ""]
+        lines.append(", ".join(f"{state}: {counts.get(state, 0)}" for state in
+                               ("queued", "running", "succeeded", "failed", "cancelled")))
+        running = self.queue.list(state="running", limit=50)[0]
+        lines += ["", "## Running", ""]
+        lines += [f"- {j.id} {j.kind} card {j.card_id} seed {j.spec.get('seed', '-')}: "
+                  f"{100 * (j.progress.fraction or 0):.0f}% {j.progress.message or ''}"
+                  + (f", ETA {j.progress.eta_s:.0f} s" if j.progress.eta_s else "") for j in running] or ["- none"]
+        lines += ["", "## Latest results", ""]
+        for stream in self.cards.list_streams():
+            rows = [r for r in self.cards.progression(stream.name).rows if r.composite_mean is not None]
+            if rows:
+                r = rows[-1]
+                lines.append(f"- {stream.name}: {r.card_id} composite {r.composite_mean:.1f} "
+                             f"({r.n_seeds} seed{'s' if r.n_seeds != 1 else ''}), verdict {r.verdict}")
+        return "\n".join(lines) + "\n"

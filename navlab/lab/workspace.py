@@ -1,0 +1,279 @@
+"""Workspaces: one isolated folder per card, holding its experiment configuration and plugins.
+
+    lab/workspaces/<card>/config.toml     the `ExperimentConfig` (TOML)
+    lab/workspaces/<card>/parent.json     where it was copied from (a card or a stream anchor)
+    lab/workspaces/<card>/plugins/*.py    optional plugin code (see `navlab.lab.components`)
+
+File access is confined to the workspace: absolute paths, ``..`` and links that leave it are
+refused, and files have a size limit. `diff` against the parent gives the card's config diff.
+"""
+
+from __future__ import annotations
+
+import hashlib
+import json
+import os
+import re
+import shutil
+import tomllib
+from pathlib import Path
+from typing import Any, Literal
+
+import tomli_w
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+
+from navlab.sim.errors import NavlabError
+
+MAX_FILE_BYTES = 1_000_000
+CONFIG = "config.toml"
+PARENT = "parent.json"
+ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
+Paradigm = Literal["pil-control", "pil-trajectory", "iql", "ppo", "ppo-privileged"]
+
+
+class WorkspaceError(NavlabError):
+    """A workspace operation that cannot be done (unknown workspace, bad path, bad config)."""
+
+
+class DatasetSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    transitions: int = Field(200_000, ge=1000, le=100_000_000, description="expert transitions to generate")
+    density: float = Field(0.04, description="training density (pinned: 0.04)")
+    maf: float = Field(0.3, ge=0.0, le=1.0, description="the expert's minimum alignment factor")
+    action_noise: tuple[float, float, float] = Field(
+        (0.0, 0.0, 0.0), description="std of Gaussian noise on the executed command (vx m/s, vy m/s, vyaw rad/s); "
+        "labels stay the expert's (DART-style recovery data)")
+    seed: int = Field(0, ge=0)
+
+    @field_validator("action_noise")
+    @classmethod
+    def _noise_in_range(cls, v: tuple[float, float, float]) -> tuple[float, float, float]:
+        if not all(0.0 <= x <= 2.0 for x in v):
+            raise ValueError(f"action_noise {list(v)} must be three stds in [0, 2] (vx, vy, vyaw), e.g. [0.3, 0, 0.5]")
+        return v
+
+
+class NetworkSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    hidden: list[int] = Field(default_factory=lambda: [512, 256, 128], description="core MLP (pinned)")
+    encoder: str = Field("mlp", description="'mlp' or 'attention' (LiDAR beams as tokens), or a plugin encoder")
+    head: str = Field("command", description="'command' (tanh-rescaled) or 'categorical', or a plugin head")
+    history: int = Field(3, ge=0, le=3, description="previous commands the network reads (action-history length)")
+
+
+class FilterSpec(BaseModel):
+    model_config = ConfigDict(extra="forbid")
+
+    name: str
+    params: dict[str, float] = Field(default_factory=dict)
+
+
+class ExperimentConfig(BaseModel):
+    """What one card trains and evaluates. Free fields are free; pinned ones are checked by the envelope."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    stream: str
+    paradigm: Paradigm
+    body: str = "kinematic"
+    env: dict[str, Any] = Field(default_factory=dict, description="overrides of navlab's EnvConfig (most pinned)")
+    dataset: DatasetSpec = Field(default_factory=DatasetSpec)
+    network: NetworkSpec = Field(default_factory=NetworkSpec)
+    trainer: dict[str, Any] = Field(default_factory=dict, description="overrides of the paradigm's trainer config")
+    reward: dict[str, float] = Field(default_factory=dict, description="reward-term scales (RL paradigms)")
+    controller: dict[str, float] = Field(default_factory=dict, description="Pure Pursuit parameters (trajectory)")
+    filters: list[FilterSpec] = Field(default_factory=list, description="inference-time filters, in order")
+    seeds: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, max_length=10)
+
+
+class FileInfo(BaseModel):
+    path: str
+    bytes: int
+
+
+class DiffEntry(BaseModel):
+    key: str
+    parent: Any = None
+    workspace: Any = None
+
+
+class WorkspaceInfo(BaseModel):
+    card_id: str
+    path: str
+    parent: str
+    config: ExperimentConfig
+    content_hash: str
+    files: list[FileInfo]
+
+
+def flatten(value: Any, prefix: str = "") -> dict[str, Any]:
+    """Dotted keys of nested dicts (lists stay values): {'a': {'b': 1}} -> {'a.b': 1}."""
+    if isinstance(value, dict):
+        out: dict[str, Any] = {}
+        for key, item in value.items():
+            out.update(flatten(item, f"{prefix}{key}."))
+        return out
+    return {prefix[:-1]: value}
+
+
+def set_dotted(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
+    """A copy of `data` with `key` ('trainer.learning_rate') set to `value`."""
+    out = json.loads(json.dumps(data))
+    node = out
+    parts = key.split(".")
+    for part in parts[:-1]:
+        child = node.setdefault(part, {})
+        if not isinstance(child, dict):
+            raise WorkspaceError(f"config key {key!r}: {part!r} holds a value, not a table")
+        node = child
+    if value is None:
+        node.pop(parts[-1], None)
+    else:
+        node[parts[-1]] = value
+    return out
+
+
+def load_config_text(text: str, where: str) -> ExperimentConfig:
+    try:
+        return ExperimentConfig.model_validate(tomllib.loads(text))
+    except tomllib.TOMLDecodeError as exc:
+        raise WorkspaceError(f"{where} is not valid TOML: {exc}") from None
+    except ValidationError as exc:
+        details = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+        raise WorkspaceError(f"{where} is not a valid experiment configuration: {details}") from None
+
+
+def config_toml(config: ExperimentConfig) -> str:
+    return tomli_w.dumps(config.model_dump(mode="json", exclude_none=True))
+
+
+class Workspaces:
+    """The lab's workspaces folder."""
+
+    def __init__(self, root: str | Path):
+        self.root = Path(root).resolve()
+        self.root.mkdir(parents=True, exist_ok=True)
+
+    def path(self, card_id: str) -> Path:
+        if not ID_PATTERN.match(card_id or ""):
+            raise WorkspaceError(f"card id {card_id!r} is not a valid workspace name (letters, digits, '._-')")
+        return self.root / card_id
+
+    def _existing(self, card_id: str) -> Path:
+        path = self.path(card_id)
+        if not (path / CONFIG).exists():
+            known = sorted(p.name for p in self.root.iterdir() if (p / CONFIG).exists())
+            raise WorkspaceError(f"no workspace for card {card_id!r}; existing workspaces: {known or 'none'} — "
+                                 "create one with a parent (a card's workspace or a stream anchor)")
+        return path
+
+    # -- create and read ---------------------------------------------------------------------------
+
+    def create(self, card_id: str, parent: str, parent_config: ExperimentConfig, parent_dir: Path | None) -> WorkspaceInfo:
+        """A new workspace for `card_id`, a copy of `parent` (its config, and its plugins if any)."""
+        path = self.path(card_id)
+        if path.exists():
+            raise WorkspaceError(f"workspace {card_id!r} already exists; edit it instead of creating it again")
+        (path / "plugins").mkdir(parents=True)
+        if parent_dir is not None and (parent_dir / "plugins").is_dir():
+            for plugin in sorted((parent_dir / "plugins").glob("*.py")):
+                shutil.copy2(plugin, path / "plugins" / plugin.name)
+        (path / CONFIG).write_text(config_toml(parent_config))
+        (path / PARENT).write_text(json.dumps({"parent": parent, "config": parent_config.model_dump(mode="json")},
+                                              indent=1, sort_keys=True))
+        return self.info(card_id)
+
+    def config(self, card_id: str) -> ExperimentConfig:
+        path = self._existing(card_id) / CONFIG
+        return load_config_text(path.read_text(), f"{card_id}/{CONFIG}")
+
+    def parent(self, card_id: str) -> tuple[str, ExperimentConfig]:
+        data = json.loads((self._existing(card_id) / PARENT).read_text())
+        return data["parent"], ExperimentConfig.model_validate(data["config"])
+
+    def info(self, card_id: str) -> WorkspaceInfo:
+        path = self._existing(card_id)
+        return WorkspaceInfo(card_id=card_id, path=str(path), parent=self.parent(card_id)[0],
+                             config=self.config(card_id), content_hash=self.content_hash(card_id),
+                             files=self.files(card_id))
+
+    def content_hash(self, card_id: str) -> str:
+        """sha256 over the configuration and every plugin file: what an approval binds to."""
+        path = self._existing(card_id)
+        h = hashlib.sha256()
+        for rel in [CONFIG] + sorted(str(p.relative_to(path)) for p in (path / "plugins").rglob("*") if p.is_file()):
+            h.update(rel.encode() + b"\0" + (path / rel).read_bytes() + b"\0")
+        return h.hexdigest()
+
+    # -- edit ----------------------------------------------------------------------------------------
+
+    def set_config(self, card_id: str, changes: dict[str, Any]) -> ExperimentConfig:
+        """Apply dotted-key changes ({'trainer.learning_rate': 3e-4}; None removes a key), validated."""
+        path = self._existing(card_id)
+        data = self.config(card_id).model_dump(mode="json", exclude_none=True)
+        for key, value in changes.items():
+            data = set_dotted(data, key, value)
+        try:
+            config = ExperimentConfig.model_validate(data)
+        except ValidationError as exc:
+            details = "; ".join(f"{'.'.join(map(str, e['loc']))}: {e['msg']}" for e in exc.errors())
+            raise WorkspaceError(f"the change {changes} makes an invalid configuration: {details}; "
+                                 "nothing was written") from None
+        self.write_config(card_id, config)
+        return config
+
+    def write_config(self, card_id: str, config: ExperimentConfig) -> None:
+        (self._existing(card_id) / CONFIG).write_text(config_toml(config))
+
+    def diff(self, card_id: str) -> list[DiffEntry]:
+        """Dotted keys where the workspace's configuration differs from its parent's."""
+        _, parent = self.parent(card_id)
+        a = flatten(parent.model_dump(mode="json"))
+        b = flatten(self.config(card_id).model_dump(mode="json"))
+        return [DiffEntry(key=k, parent=a.get(k), workspace=b.get(k)) for k in sorted(set(a) | set(b))
+                if a.get(k) != b.get(k)]
+
+    # -- files -----------------------------------------------------------------------------------------
+
+    def _confined(self, card_id: str, rel: str) -> Path:
+        root = self._existing(card_id)
+        if not rel or rel.startswith(("/", "\\")) or re.match(r"^[A-Za-z]:", rel):
+            raise WorkspaceError(f"path {rel!r} must be relative to the workspace, e.g. 'plugins/probe.py'")
+        if ".." in Path(rel).parts:
+            raise WorkspaceError(f"path {rel!r} leaves the workspace ('..' is not allowed)")
+        target = (root / rel).resolve()
+        if target != root and root not in target.parents:
+            raise WorkspaceError(f"path {rel!r} resolves outside the workspace (through a link); refused")
+        return target
+
+    def read_file(self, card_id: str, rel: str) -> str:
+        target = self._confined(card_id, rel)
+        if not target.is_file():
+            raise WorkspaceError(f"no file {rel!r} in workspace {card_id!r}; list the files first")
+        if target.stat().st_size > MAX_FILE_BYTES:
+            raise WorkspaceError(f"file {rel!r} is {target.stat().st_size} bytes, over the {MAX_FILE_BYTES} limit")
+        try:
+            return target.read_text(encoding="utf-8")
+        except UnicodeDecodeError:
+            raise WorkspaceError(f"file {rel!r} is not UTF-8 text") from None
+
+    def write_file(self, card_id: str, rel: str, text: str) -> FileInfo:
+        target = self._confined(card_id, rel)
+        if target.name in (CONFIG, PARENT) and target.parent == self.path(card_id):
+            raise WorkspaceError(f"{rel!r} is managed by navlab; change the configuration with the config tools")
+        data = text.encode("utf-8")
+        if len(data) > MAX_FILE_BYTES:
+            raise WorkspaceError(f"file {rel!r} would be {len(data)} bytes, over the {MAX_FILE_BYTES}-byte limit; "
+                                 "nothing was written")
+        target.parent.mkdir(parents=True, exist_ok=True)
+        tmp = target.with_name(target.name + ".tmp")
+        tmp.write_bytes(data)
+        os.replace(tmp, target)
+        return FileInfo(path=rel, bytes=len(data))
+
+    def files(self, card_id: str) -> list[FileInfo]:
+        root = self._existing(card_id)
+        return [FileInfo(path=str(p.relative_to(root)), bytes=p.stat().st_size)
+                for p in sorted(root.rglob("*")) if p.is_file() and not p.is_symlink()]
