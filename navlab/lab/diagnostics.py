@@ -489,7 +489,7 @@ def run_diagnostic(ctx) -> dict:
     spec: card_id, seed, diagnostic, params, train_job, config (the trained ExperimentConfig),
     workspace (its plugins are loaded, after the toolkit's)."""
     from navlab.lab import components, toolkit
-    from navlab.lab.pipeline import _job_result, load_policy
+    from navlab.lab.trainers import load_policy
     from navlab.lab.workspace import ExperimentConfig
 
     spec = ctx.spec
@@ -500,7 +500,7 @@ def run_diagnostic(ctx) -> dict:
     component = get("diagnostic", name)
     check_params(component.factory, name, params)
     exp = ExperimentConfig.model_validate(spec["config"])
-    trained = _job_result(ctx, spec["train_job"])
+    trained = ctx.result_of(spec["train_job"])
     ctx.progress(0.02, f"loading {trained['checkpoint']}")
     policy_fn, policy_params, checkpoint_hash = load_policy(exp, trained["checkpoint"])
     ctx.run_dir.mkdir(parents=True, exist_ok=True)

@@ -8,7 +8,7 @@ dtype, shape and bytes). Writing is atomic (temporary file + rename).
 Loading needs a *template* pytree (what the trainer's ``init`` returns): the stored leaves are put
 back into the template's structure, so the round trip is exact, and a checkpoint whose network
 spec, leaf paths or shapes differ from the template's is refused with
-:class:`~navlab.sim.train.errors.CheckpointMismatchError` naming the first differences.
+:class:`~navlab.sim.errors.CheckpointMismatchError` naming the first differences.
 """
 
 from __future__ import annotations
@@ -25,7 +25,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from navlab.sim.train.errors import CheckpointError, CheckpointMismatchError
+from navlab.sim.errors import CheckpointError, CheckpointMismatchError
 
 FORMAT_VERSION = 1
 

@@ -1,4 +1,6 @@
-"""navlab's exceptions. Messages quote the bad value and say what would be valid: an LLM agent reads them."""
+"""navlab's exceptions: `NavlabError` is the root of every error navlab raises on purpose, in both
+layers (the lab layer's errors derive from it). Messages quote the bad value and say what would be
+valid: an LLM agent reads them."""
 
 
 class NavlabError(Exception):
@@ -28,8 +30,9 @@ class PolicyError(NavlabError, ValueError):
     """A policy function has the wrong signature or returns the wrong shape or dtype."""
 
 
-class DatasetError(NavlabError):
-    """A dataset directory, manifest or chunk is missing, truncated or fails its hash check."""
+class DatasetError(NavlabError, ValueError):
+    """A dataset directory, manifest or chunk is missing, truncated or fails its hash check, or its
+    arrays lack a key or have the wrong shape, dtype or size."""
 
 
 class PlannerError(NavlabError):
@@ -42,3 +45,19 @@ class Go1PolicyError(NavlabError):
 
 class CommandRangeError(NavlabError, ValueError):
     """A velocity command is outside the envelope's ranges (vx [0, 1.5], vy [-0.6, 0.6], vyaw [-1.2, 1.2])."""
+
+
+class TrainingError(NavlabError):
+    """A training run or its checkpoints failed (the configuration and the data were valid)."""
+
+
+class NonFiniteLossError(TrainingError, FloatingPointError):
+    """The loss became NaN or infinite; the run stopped and the last good state was kept."""
+
+
+class CheckpointError(TrainingError):
+    """A checkpoint file is unreadable, corrupted or fails its content hash."""
+
+
+class CheckpointMismatchError(CheckpointError):
+    """A checkpoint was written for a different network or config than the one loading it."""

@@ -19,7 +19,7 @@ import jax
 import jax.numpy as jnp
 
 from navlab.sim.nets import LIDAR_RANGE_M, LIDAR_SLICE, N_BEAMS, clip_command
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 PolicyFn = Callable[[Any, jax.Array], jax.Array]
 

@@ -35,7 +35,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 OBS_DIM = 75
 N_BEAMS = 64

@@ -8,7 +8,7 @@ from pathlib import Path
 import jax
 import pytest
 
-from navlab.lab import components, pipeline
+from navlab.lab import components, trainers
 from navlab.lab.anchors import anchor_config
 from navlab.sim.checkpoints import save_checkpoint
 from navlab.lab.jobs import JobQueue
@@ -24,7 +24,7 @@ def tiny_config() -> ExperimentConfig:
 
 
 def tiny_params(exp: ExperimentConfig, seed: int = 0):
-    spec = pipeline.policy_spec(exp, pipeline.trainer_config(exp))
+    spec = trainers.policy_spec(exp, trainers.trainer_config(exp))
     return {"net": make_network(spec).init(jax.random.PRNGKey(seed)), "obs_norm": normalizer_identity()}
 
 
@@ -38,8 +38,8 @@ def finished_train_job(lab: Path, card_id: str, seed: int = 0, workspace: Path |
     claimed = queue.claim("test", os.getpid())
     assert claimed.id == job.id
     path = queue.runs / job.id / "policy.npz"
-    cfg = pipeline.trainer_config(exp)
-    digest = save_checkpoint(path, tiny_params(exp, seed), kind=exp.paradigm, network=pipeline.policy_spec(exp, cfg),
+    cfg = trainers.trainer_config(exp)
+    digest = save_checkpoint(path, tiny_params(exp, seed), kind=exp.paradigm, network=trainers.policy_spec(exp, cfg),
                              config=cfg, metrics={})
     queue.finish(job.id, "succeeded", result={"checkpoint": str(path), "checkpoint_hash": digest})
     return job.id

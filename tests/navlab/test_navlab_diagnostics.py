@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab.lab import components, pipeline
+from navlab.lab import components, trainers
 from navlab.lab import diagnostics as D
 from navlab.sim.env import make_env
 from navlab.sim.evaluation import EvalConfig, evaluation_set, rollout
@@ -25,7 +25,7 @@ STEPS = 250  # one recorder chunk: episodes still running at the end report "run
 @pytest.fixture(scope="module")
 def tiny():
     exp = tiny_config()
-    return exp, pipeline.make_policy(exp, pipeline.trainer_config(exp)), tiny_params(exp)
+    return exp, trainers.make_policy(exp, trainers.trainer_config(exp)), tiny_params(exp)
 
 
 def subject(policy_fn, params, exp, tmp_path):

@@ -10,7 +10,7 @@ import pytest
 
 from navlab.sim.checkpoints import load_checkpoint, read_checkpoint_meta, save_checkpoint
 from navlab.sim.nets import NetworkSpec, make_network
-from navlab.sim.train.errors import CheckpointError, CheckpointMismatchError
+from navlab.sim.errors import CheckpointError, CheckpointMismatchError
 
 SPEC = NetworkSpec(hidden=(8, 4))
 

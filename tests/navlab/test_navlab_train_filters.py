@@ -9,7 +9,7 @@ import pytest
 
 from navlab.sim import filters
 from navlab.sim.nets import CMD_HIGH, CMD_LOW
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 CFG = filters.CollisionConeConfig()
 FILTER = jax.jit(filters.collision_cone_filter, static_argnums=2)

@@ -8,7 +8,7 @@ import numpy as np
 import pytest
 
 from navlab.sim import nets
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 OBS = jax.random.uniform(jax.random.PRNGKey(1), (5, 75))
 

@@ -13,7 +13,7 @@ import pytest
 
 from navlab.sim.nets import NetworkSpec, command_to_unit
 from navlab.sim.train import ppo
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 
 def test_reward_terms_hand_case():
@@ -85,7 +85,7 @@ def test_ppo_learns_contextual_bandit_and_privileged_critic_shapes():
 
 def test_dagger_pieces():
     from navlab.sim.train import dagger
-    from navlab.sim.train.errors import DatasetError
+    from navlab.sim.errors import DatasetError
 
     cfg = dagger.DAggerConfig(beta0=1.0, beta_decay=0.5)
     assert [dagger.beta_for_round(cfg, r) for r in range(3)] == [1.0, 0.5, 0.25]
@@ -239,24 +239,24 @@ def test_pipeline_trains_and_loads_online_paradigms(tmp_path, paradigm):
     import logging
     from types import SimpleNamespace
 
-    from navlab.lab import pipeline
+    from navlab.lab import pipeline, trainers
     from navlab.lab.anchors import anchor_config
     from navlab.lab.workspace import ExperimentConfig
 
-    small = pipeline.trainer_config(anchor_config(paradigm, "small"))
+    small = trainers.trainer_config(anchor_config(paradigm, "small"))
     assert (small.total_steps, small.num_envs, small.privileged) == (400_000, 64, paradigm == "ppo-privileged")
     exp = ExperimentConfig(stream=paradigm, paradigm=paradigm, network={"hidden": [32, 32]},
                            reward={"stuck": -0.5},
                            trainer={"total_steps": 8 * 10 * 2, "num_envs": 8, "unroll_length": 10,
                                     "num_minibatches": 2, "update_epochs": 1, "updates_per_chunk": 2})
-    cfg = pipeline.trainer_config(exp)
+    cfg = trainers.trainer_config(exp)
     assert cfg.policy.hidden == (32, 32) and cfg.policy.head == "gaussian" and cfg.rewards.stuck == -0.5
-    with pytest.raises(pipeline.PipelineError, match="not fields"):
-        pipeline.trainer_config(exp.model_copy(update={"trainer": {"steps": 5}}))
+    with pytest.raises(trainers.PipelineError, match="not fields"):
+        trainers.trainer_config(exp.model_copy(update={"trainer": {"steps": 5}}))
     ctx = SimpleNamespace(spec={"config": exp.model_dump(mode="json"), "seed": 0, "data_job": None},
                           run_dir=tmp_path, progress=lambda *a, **k: None, artefact=lambda *a, **k: None,
                           log=logging.getLogger("test"))
     out = pipeline.train(ctx)
     assert out["steps"] == 2 and out["stop_reason"] == "completed"
-    policy_fn, params, digest = pipeline.load_policy(exp, out["checkpoint"])
+    policy_fn, params, digest = trainers.load_policy(exp, out["checkpoint"])
     assert digest == out["checkpoint_hash"] and policy_fn(params, jnp.zeros(75)).shape == (3,)

@@ -16,7 +16,7 @@ from navlab.sim.checkpoints import read_checkpoint_meta
 from navlab.sim.nets import CMD_HIGH, CMD_LOW, NetworkSpec, command_to_unit
 from navlab.sim.train import bc, common, iql, trajectory
 from navlab.sim.train.common import LoopConfig
-from navlab.sim.train.errors import (CheckpointMismatchError, ConfigError, DatasetError, NonFiniteLossError,
+from navlab.sim.errors import (CheckpointMismatchError, ConfigError, DatasetError, NavlabError, NonFiniteLossError,
                                  TrainingError)
 
 TINY = NetworkSpec(hidden=(32, 32))
@@ -275,7 +275,8 @@ def test_bad_hyperparameters():
         iql.make_trainer(_iql_config(), _bandit(100))
     with pytest.raises(ConfigError, match="head"):
         bc.make_trainer(bc_config(network=NetworkSpec(head="waypoints")), BC_DATA)
-    assert issubclass(ConfigError, TrainingError)
+    assert issubclass(ConfigError, NavlabError) and issubclass(ConfigError, ValueError)
+    assert issubclass(NonFiniteLossError, TrainingError) and issubclass(TrainingError, NavlabError)
 
 
 def test_bad_datasets():

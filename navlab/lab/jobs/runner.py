@@ -14,6 +14,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navlab.lab.jobs.errors import JobStateError
 from navlab.lab.jobs.handlers import load
 from navlab.lab.jobs.queue import Job, JobQueue
 
@@ -42,6 +43,14 @@ class JobContext:
 
     def artefact(self, path: str | Path, kind: str) -> None:
         self.queue.add_artefact(self.job.id, Path(path), kind)
+
+    def result_of(self, job_id: str) -> dict[str, Any]:
+        """The result of a job this one depends on; refused unless that job succeeded."""
+        job = self.queue.get(job_id)
+        if job.state != "succeeded" or not job.result:
+            raise JobStateError(f"job {job_id} is {job.state}; job {self.job.id} needs its result — relaunch "
+                                f"{job_id} first")
+        return job.result
 
 
 def run(lab_root: Path, job_id: str) -> int:

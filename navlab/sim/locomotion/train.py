@@ -47,7 +47,7 @@ from navlab.sim.losses import gae, ppo_loss
 from navlab.sim.nets import gaussian_entropy, gaussian_log_prob, mlp_apply, mlp_init, normalize
 from navlab.sim.struct import pytree_dataclass
 from navlab.sim.train.common import minibatch_epochs
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 
 @dataclasses.dataclass(frozen=True)

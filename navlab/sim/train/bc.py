@@ -18,7 +18,7 @@ import jax.numpy as jnp
 from navlab.sim.losses import categorical_bc_loss
 from navlab.sim.nets import NetworkSpec, categorical_to_command, clip_command, make_network, normalize
 from navlab.sim.train.common import LoopConfig, Trainer, make_pure_train
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 from navlab.sim.train.supervised import default_loop, make_supervised_trainer
 
 KIND = "bc"

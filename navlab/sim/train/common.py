@@ -30,18 +30,10 @@ import numpy as np
 import optax
 
 from navlab.sim.checkpoints import load_checkpoint, save_checkpoint
-from navlab.sim.train.errors import ConfigError, DatasetError, NonFiniteLossError
+from navlab.sim.errors import ConfigError, DatasetError, NonFiniteLossError
+from navlab.sim.struct import pytree_dataclass
 
 # --------------------------------------------------------------------------- pytree dataclasses
-
-
-def pytree_dataclass(cls):
-    """Make ``cls`` a frozen dataclass registered as a pytree whose fields are all children."""
-    cls = dataclasses.dataclass(frozen=True)(cls)
-    names = [f.name for f in dataclasses.fields(cls)]
-    jax.tree_util.register_dataclass(cls, data_fields=names, meta_fields=[])
-    cls.replace = lambda self, **kw: dataclasses.replace(self, **kw)
-    return cls
 
 
 @pytree_dataclass

@@ -20,7 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from navlab.sim.train import bc
-from navlab.sim.train.errors import ConfigError, DatasetError
+from navlab.sim.errors import ConfigError, DatasetError
 
 
 @dataclasses.dataclass(frozen=True)

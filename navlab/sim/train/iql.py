@@ -32,7 +32,7 @@ from navlab.sim.nets import (GOAL_DIST_SCALE_M, OBS_DIM, NetworkSpec, clip_comma
 from navlab.sim.train.common import (LoopConfig, Trainer, batched_mean, check_batch, make_optimizer,
                                  make_pure_train, pytree_dataclass, scan_updates, split_dataset,
                                  to_device, validate_dataset)
-from navlab.sim.train.errors import ConfigError, DatasetError
+from navlab.sim.errors import ConfigError, DatasetError
 
 KIND = "iql"
 REWARD_TERMS = ("goal_dist", "next_goal_dist", "waypoint_dist")

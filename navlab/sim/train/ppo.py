@@ -38,7 +38,7 @@ from navlab.sim.nets import (OBS_DIM, NetworkSpec, clip_command, gaussian_entrop
                          make_network, normalize, normalizer_identity, unit_to_command)
 from navlab.sim.train.common import (LoopConfig, Trainer, make_optimizer, make_pure_train, minibatch_epochs,
                                  pytree_dataclass)
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 KIND = "ppo"
 N_WAYPOINTS = 10  # planner waypoints the privileged critic reads (every 2nd of 20 path cells)

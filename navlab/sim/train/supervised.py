@@ -14,7 +14,7 @@ import jax.numpy as jnp
 from navlab.sim.nets import OBS_DIM, NetworkSpec, make_network, normalize, normalizer_fit, normalizer_identity
 from navlab.sim.train.common import (LoopConfig, Trainer, TrainingState, batched_mean, check_batch,
                                  make_optimizer, scan_updates, split_dataset, to_device, validate_dataset)
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 
 
 def check_common(config: Any) -> None:

@@ -19,7 +19,7 @@ import jax.numpy as jnp
 
 from navlab.sim.nets import GOAL_DIST_SCALE_M, NetworkSpec, clip_command, make_network, normalize
 from navlab.sim.train.common import LoopConfig, Trainer, make_pure_train
-from navlab.sim.train.errors import ConfigError
+from navlab.sim.errors import ConfigError
 from navlab.sim.train.supervised import default_loop, make_supervised_trainer
 
 KIND = "trajectory"

@@ -1,0 +1,151 @@
+"""From a card's workspace configuration to the simulation layer's trainer, its config and its policy.
+
+Paradigms map to trainer modules; a workspace's ``trainer`` table overrides the trainer's
+defaults by field name (``steps``, ``steps_per_chunk`` and ``patience`` set its loop), and its
+``network`` sets the policy network's hidden sizes, encoder and head. IQL keeps the paper's own
+networks (actor 2 x 256, critics 3 x 256) and learns from the appendix-B reward, computed from the
+dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
+``ppo-privileged``) need no dataset: their ``trainer`` keys are PPOConfig fields (``total_steps``
+counts environment steps, ``num_envs``), ``network`` sets the actor and ``reward`` the term scales.
+
+Imports of `navlab.sim` sit inside the functions: they run in job processes (and the lab's server
+processes import this module without JAX).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import importlib
+from typing import Any
+
+import numpy as np
+
+from navlab.lab.workspace import ExperimentConfig
+from navlab.sim.errors import NavlabError
+
+TRAINERS = {"pil-control": "navlab.sim.train.bc", "pil-trajectory": "navlab.sim.train.trajectory", "iql": "navlab.sim.train.iql",
+            "ppo": "navlab.sim.train.ppo", "ppo-privileged": "navlab.sim.train.ppo"}
+ONLINE = ("ppo", "ppo-privileged")
+LOOP_KEYS = {"steps": "total_steps", "steps_per_chunk": "steps_per_chunk", "patience": "patience"}
+
+
+class PipelineError(NavlabError):
+    """A workspace configuration or job spec the pipeline cannot run."""
+
+
+def trainer_module(paradigm: str):
+    if paradigm not in TRAINERS:
+        raise PipelineError(f"paradigm {paradigm!r} has no trainer here; paradigms: {', '.join(TRAINERS)}")
+    return importlib.import_module(TRAINERS[paradigm])
+
+
+def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm: str, extra_valid: list[str]):
+    fields = {f.name for f in dataclasses.fields(cfg)}
+    unknown = sorted(set(overrides) - fields)
+    if unknown:
+        raise PipelineError(f"trainer keys {unknown} are not fields of the {paradigm} trainer; valid: "
+                            f"{sorted(fields - {'loop', 'network', 'networks', 'policy', 'value', 'rewards'}) + extra_valid}")
+    for key, value in overrides.items():
+        current = getattr(cfg, key)
+        changes[key] = tuple(value) if isinstance(current, tuple) else type(current)(value) \
+            if isinstance(current, (int, float)) and not isinstance(current, bool) else value
+    return dataclasses.replace(cfg, **changes)
+
+
+def online_trainer_config(exp: ExperimentConfig):
+    """PPO's config for a workspace: ``trainer`` keys are PPOConfig fields (``total_steps`` in env
+    steps, ``num_envs``, ...); ``network`` sets the actor's hidden sizes and encoder (the critic keeps
+    its own); ``reward`` sets reward-term scales by name."""
+    from navlab.sim.train import ppo
+
+    cfg = ppo.default_config(privileged=exp.paradigm == "ppo-privileged")
+    changes: dict[str, Any] = {"policy": dataclasses.replace(cfg.policy, hidden=tuple(exp.network.hidden),
+                                                             encoder=exp.network.encoder)}
+    if exp.reward:
+        valid = {f.name for f in dataclasses.fields(cfg.rewards)}
+        bad = sorted(set(exp.reward) - valid)
+        if bad:
+            raise PipelineError(f"reward terms {bad} are unknown; PPO's terms: {sorted(valid)}")
+        changes["rewards"] = dataclasses.replace(cfg.rewards, **{k: float(v) for k, v in exp.reward.items()})
+    return _override(cfg, dict(exp.trainer), changes, exp.paradigm, []).validate()
+
+
+def trainer_config(exp: ExperimentConfig):
+    """The paradigm's default config with the workspace's overrides applied (unknown keys refused)."""
+    if exp.paradigm in ONLINE:
+        return online_trainer_config(exp)
+    module = trainer_module(exp.paradigm)
+    cfg = module.default_config()
+    overrides = dict(exp.trainer)
+    loop = cfg.loop
+    for key, field in LOOP_KEYS.items():
+        if key in overrides:
+            loop = dataclasses.replace(loop, **{field: int(overrides.pop(key))})
+    if loop.steps_per_chunk > loop.total_steps:
+        loop = dataclasses.replace(loop, steps_per_chunk=loop.total_steps)
+    changes: dict[str, Any] = {"loop": loop}
+    if hasattr(cfg, "network"):
+        changes["network"] = dataclasses.replace(cfg.network, hidden=tuple(exp.network.hidden),
+                                                 encoder=exp.network.encoder, history=exp.network.history,
+                                                 head=cfg.network.head if exp.paradigm == "pil-trajectory"
+                                                 else exp.network.head)
+    return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS))
+
+
+def policy_spec(exp: ExperimentConfig, cfg):
+    if exp.paradigm in ONLINE:
+        return cfg.policy
+    return cfg.networks.actor if exp.paradigm == "iql" else cfg.network
+
+
+def make_policy(exp: ExperimentConfig, cfg):
+    """policy_fn(params, obs) -> command for the paradigm, wrapped by the configured filters in order."""
+    module = trainer_module(exp.paradigm)
+    if exp.paradigm == "pil-trajectory":
+        policy = module.make_policy_fn(cfg.network, cfg.pure_pursuit)
+    elif exp.paradigm == "iql":
+        policy = module.make_policy_fn(cfg.networks.actor)
+    elif exp.paradigm in ONLINE:
+        policy = module.make_policy_fn(cfg.policy)
+    else:
+        policy = module.make_policy_fn(cfg.network, cfg.categorical_mode)
+    if exp.filters:
+        from navlab.sim.filters import load_filter
+
+        for spec in exp.filters:
+            policy = load_filter(spec.name, spec.params or None).wrap(policy)
+    return policy
+
+
+def online_env_config(exp: ExperimentConfig):
+    """The training environment of an online paradigm: navlab's default at density 0.04, the card's
+    body and its ``env`` overrides."""
+    from navlab.sim.config import default_config
+
+    env = default_config().replace(body=exp.body)
+    return env.replace(**exp.env) if exp.env else env
+
+
+def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """The arrays the trainer reads; IQL gets the appendix-B reward terms instead of the PPO reward."""
+    if exp.paradigm == "iql":
+        from navlab.sim.train.iql import from_expert_dataset
+
+        return from_expert_dataset(data)
+    keys = {"pil-control": ["obs", "action"], "pil-trajectory": ["obs", "waypoints"]}[exp.paradigm]
+    return {k: data[k] for k in keys}
+
+
+
+def load_policy(exp: ExperimentConfig, checkpoint: str):
+    """(policy_fn, params) of a saved policy; a checkpoint of another network is refused."""
+    import jax
+
+    from navlab.sim.checkpoints import load_checkpoint
+    from navlab.sim.nets import make_network, normalizer_identity
+
+    cfg = trainer_config(exp)
+    spec = policy_spec(exp, cfg)
+    template = {"net": make_network(spec).init(jax.random.PRNGKey(0)), "obs_norm": normalizer_identity()}
+    loaded = load_checkpoint(checkpoint, template, kind=exp.paradigm, network=spec)
+    return make_policy(exp, cfg), loaded.state, loaded.sha256
