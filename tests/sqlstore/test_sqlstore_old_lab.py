@@ -11,10 +11,10 @@ import pytest
 import sqlstore
 from cards.lab import lab_anchors, open_lab_store
 from kkanbu import KkanbuStore
-from navlab.jobs import JobQueue
-from navlab.pins import Pins
-from navlab.review import ReviewBook
-from navlab.toolkit import Toolkit
+from navlab.lab.jobs import JobQueue
+from navlab.lab.pins import Pins
+from navlab.lab.review import ReviewBook
+from navlab.lab.toolkit import Toolkit
 from servers.audit import AuditLog
 from servers.tokens import TokenStore
 
@@ -128,10 +128,10 @@ def test_a_second_open_applies_nothing(lab):
     assert {name: (recorded(lab / name), contents(lab / name)) for name in FILES} == after_first
     from cards.db import SCHEMA as CARDS
     from kkanbu.store import SCHEMA as KKANBU
-    from navlab.jobs.queue import SCHEMA as JOBS
-    from navlab.pins import SCHEMA as PINS
-    from navlab.review import SCHEMA as REVIEW
-    from navlab.toolkit import SCHEMA as TOOLKIT
+    from navlab.lab.jobs.queue import SCHEMA as JOBS
+    from navlab.lab.pins import SCHEMA as PINS
+    from navlab.lab.review import SCHEMA as REVIEW
+    from navlab.lab.toolkit import SCHEMA as TOOLKIT
     from servers.audit import SCHEMA as AUDIT
     from servers.tokens import SCHEMA as TOKENS
 
