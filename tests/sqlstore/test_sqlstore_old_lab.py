@@ -12,6 +12,7 @@ import sqlstore
 from cards.lab import lab_anchors, open_lab_store
 from kkanbu import KkanbuStore
 from navlab.lab.jobs import JobQueue
+from navlab.lab.jobs.handlers import load, target_of
 from navlab.lab.pins import Pins
 from navlab.lab.review import ReviewBook
 from navlab.lab.toolkit import Toolkit
@@ -24,8 +25,8 @@ EXPECTED = {
     "cards.db": {("cards", "0001_events"), ("cards", "0002_caches"), ("cards", "0003_search"),
                  ("cards", "0004_card_columns"), ("servers.audit", "0001_audit_log")},
     "kkanbu.db": {("kkanbu", "001_schema"), ("servers.audit", "0001_audit_log")},
-    "navlab.db": {("navlab.jobs", "0001_jobs"), ("navlab.review", "0001_reviews"),
-                  ("navlab.toolkit", "0001_toolkit"), ("navlab.pins", "0001_pins"),
+    "navlab.db": {("navlab.jobs", "0001_jobs"), ("navlab.jobs", "0002_pipeline_targets"),
+                  ("navlab.review", "0001_reviews"), ("navlab.toolkit", "0001_toolkit"), ("navlab.pins", "0001_pins"),
                   ("servers.audit", "0001_audit_log")},
     "auth.db": {("servers.tokens", "0001_tokens")},
 }
@@ -63,6 +64,14 @@ def open_every_store(lab: Path) -> list:
             *(AuditLog(lab / name) for name in ("cards.db", "kkanbu.db", "navlab.db"))]
 
 
+def moved_targets(contents: dict) -> dict:
+    """What navlab.jobs 0002 changes: job targets from navlab.pipeline:<fn> to navlab.lab.pipeline:<fn>."""
+    if "jobs" not in contents:
+        return contents
+    jobs = [(*r[:2], r[2].replace("navlab.pipeline:", "navlab.lab.pipeline:", 1), *r[3:]) for r in contents["jobs"]]
+    return {**contents, "jobs": sorted(jobs, key=repr)}
+
+
 @pytest.fixture
 def lab(tmp_path):
     return copy_lab(tmp_path / "lab")
@@ -81,7 +90,7 @@ def test_every_store_migrates_in_place_and_reads_its_records_back(lab, before):
 
     for name in FILES:
         assert recorded(lab / name) == EXPECTED[name], name
-        assert contents(lab / name) == before[name], f"{name}: a record changed in the migration"
+        assert contents(lab / name) == moved_targets(before[name]), f"{name}: a record changed in the migration"
 
     # Cards: every hash chain, planning hash, cache and outside anchor still verifies.
     report = cards.verify(anchors=lab_anchors(lab))
@@ -141,3 +150,15 @@ def test_a_second_open_applies_nothing(lab):
         assert [s.apply(db) for s in schemas] == [[] for _ in schemas], name
         db.close()
 
+
+
+def test_jobs_queued_before_the_pipeline_moved_find_their_handlers(lab, before):
+    assert {r[2] for r in before["navlab.db"]["jobs"]} == {
+        "navlab.pipeline:generate_data", "navlab.pipeline:train", "navlab.pipeline:evaluate"}
+    queue = JobQueue(lab)
+    jobs, _ = queue.list(limit=100)
+    assert {queue.target(j.id) for j in jobs} == {
+        "navlab.lab.pipeline:generate_data", "navlab.lab.pipeline:train", "navlab.lab.pipeline:evaluate"}
+    assert {queue.target(j.id) for j in jobs} == {target_of(j.kind) for j in jobs}  # what a new submit stores
+    for target in {queue.target(j.id) for j in jobs}:
+        assert callable(load(target))  # the worker's runner imports exactly this

@@ -68,6 +68,13 @@ SCHEMA = sqlstore.Migrations(
             PRIMARY KEY (job_id, path)
         )""",
     ),
+    # The job handlers moved from navlab.pipeline to navlab.lab.pipeline; jobs queued before the move
+    # (and failed ones that may be relaunched) must still find theirs.
+    sqlstore.Migration(
+        "0002_pipeline_targets",
+        "UPDATE jobs SET target = 'navlab.lab.pipeline:' || substr(target, length('navlab.pipeline:') + 1) "
+        "WHERE target LIKE 'navlab.pipeline:%'",
+    ),
 )
 """The job queue's named migrations in navlab.db, in order (never edit one that shipped; add the next)."""
 
