@@ -36,3 +36,15 @@ def test_values_json_cannot_hold_are_refused(bad):
         canonical_json({"x": bad})
     with pytest.raises(TypeError):
         canonical_json({"x": bad})
+
+
+def test_the_audit_log_still_records_a_call_whose_arguments_json_cannot_hold(tmp_path):
+    # A lenient client can send NaN (the MCP SDK's parser accepts it); the call is logged all the same.
+    from servers.audit import AuditLog
+
+    log = AuditLog(tmp_path / "a.db")
+    log.record(server="kkanbu", role="analyst", arm="a", tool="kkanbu_learn", arguments={"metadata": {"x": math.nan}},
+               outcome="error", duration_ms=1.0)
+    (row,) = log.query()
+    assert "$.metadata.x is nan" in row.args and "'x': nan" in row.args
+    assert row.args_digest == hashlib.sha256(row.args.encode()).hexdigest()
