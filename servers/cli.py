@@ -10,6 +10,9 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from navlab.cli_style import ArgumentParser
+from navlab.jobs.worker import add_worker_arguments
+from navlab.locomotion.options import REPORT_DESCRIPTION, TRAIN_DESCRIPTION, add_report_arguments, add_train_arguments
 from servers import catalog
 from servers.app import NodriftServer, ServerConfig
 from servers.audit import read_lab_audit
@@ -148,12 +151,9 @@ def cmd_kkanbu(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from navlab.jobs.worker import main as worker_main
+    from navlab.jobs.worker import run_worker
 
-    lab = open_lab(args.lab)
-    extra = (["--device", args.device] if args.device else []) + (["--max-jobs", str(args.max_jobs)]
-                                                                  if args.max_jobs else [])
-    return worker_main([str(lab.root), *extra])
+    return run_worker(open_lab(args.lab).root, args)
 
 
 def cmd_loop(args: argparse.Namespace) -> int:
@@ -199,13 +199,13 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_navlab(args: argparse.Namespace) -> int:
-    """``nodrift navlab train-locomotion | locomotion-report ARGS``: the navlab.locomotion entry points,
-    their own options passed through (``--help`` lists them)."""
+    """``nodrift navlab train-locomotion | locomotion-report``: the navlab.locomotion entry points (JAX is
+    imported here, once the command is known)."""
     if args.navlab_command == "train-locomotion":
-        from navlab.locomotion.train import main as entry
+        from navlab.locomotion.train import run
     else:
-        from navlab.locomotion.report import main as entry
-    return entry(args.args)
+        from navlab.locomotion.report import run
+    return run(args)
 
 
 def cmd_roles(args: argparse.Namespace) -> int:
@@ -230,119 +230,158 @@ def cmd_roles(args: argparse.Namespace) -> int:
 
 # -- parser --------------------------------------------------------------------------------------
 
+LAB_HELP = "lab directory, created if missing (default: $NODRIFT_LAB or ./lab)"
+ARM_HELP = "the research arm, with-kkanbu or without-kkanbu (default: the manifest's default arm)"
+
 
 def parser() -> argparse.ArgumentParser:
-    p = argparse.ArgumentParser(prog="nodrift", description="MCP servers for research loops that stay honest.")
-    p.add_argument("--manifest", help="role manifest (default: $NODRIFT_MANIFEST or the packaged roles.toml)")
-    sub = p.add_subparsers(dest="command", required=True)
+    p = ArgumentParser(prog="nodrift", description="MCP servers for research loops that stay honest: cardstore "
+                       "(the research cards), kkanbu (the researcher's profile) and navlab (the forest-navigation "
+                       "lab), with the tools to run them. `nodrift COMMAND --help` lists a command's options.")
+    p.add_argument("--manifest", metavar="TOML",
+                   help="role manifest (default: $NODRIFT_MANIFEST or the packaged roles.toml)")
+    sub = p.add_subparsers(dest="command", required=True, metavar="COMMAND")
+
+    def command(parent, name: str, summary: str, description: str = "") -> argparse.ArgumentParser:
+        # The one-line summary lists the command in its parent's help; the description heads its own.
+        return parent.add_parser(name, help=summary, description=description or summary[0].upper() + summary[1:] + ".")
 
     def lab_arg(sp: argparse.ArgumentParser) -> None:
-        sp.add_argument("--lab", help="lab directory (default: $NODRIFT_LAB or ./lab)")
+        sp.add_argument("--lab", metavar="DIR", help=LAB_HELP)
 
-    serve = sub.add_parser("serve", help="start one MCP server")
-    serve.add_argument("server", choices=catalog.available())
-    serve.add_argument("--role", help="the caller's role (stdio; default $NODRIFT_ROLE)")
-    serve.add_argument("--arm", help="with-kkanbu or without-kkanbu (default: the manifest's default arm)")
+    serve = command(sub, "serve", "start one MCP server",
+                    "Start one MCP server on stdio (one client, its role fixed by --role) or on streamable HTTP "
+                    "(every request's bearer token names its role and arm; see `nodrift token`).")
+    serve.add_argument("server", choices=catalog.available(), help="the server to start")
+    serve.add_argument("--role", help="stdio: the caller's role in the manifest (default: $NODRIFT_ROLE); "
+                                      "over HTTP the token carries it")
+    serve.add_argument("--arm", help=ARM_HELP)
     lab_arg(serve)
-    serve.add_argument("--transport", choices=["stdio", "http"], default="stdio")
-    serve.add_argument("--host", default="127.0.0.1")
-    serve.add_argument("--port", type=int, default=8765)
-    serve.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"])
-    serve.add_argument("--frozen", metavar="SNAPSHOT", help="kkanbu only: answer from this snapshot, learn nothing")
-    serve.add_argument("--workers", type=int, default=0, help="navlab only: job workers to run with the server")
-    serve.add_argument("--devices", help="navlab only: comma-separated GPU ids, one per worker in turn")
+    serve.add_argument("--transport", choices=["stdio", "http"], default="stdio", help="how clients connect")
+    serve.add_argument("--host", default="127.0.0.1", help="http: the address to bind")
+    serve.add_argument("--port", type=int, default=8765, help="http: the port to bind")
+    serve.add_argument("--log-level", default="INFO", choices=["DEBUG", "INFO", "WARNING", "ERROR"],
+                       help="the server's log level; logs go to stderr")
+    serve.add_argument("--frozen", metavar="SNAPSHOT",
+                       help="kkanbu only: answer from this frozen snapshot (its hash), learn nothing")
+    serve.add_argument("--workers", type=int, default=0, metavar="N",
+                       help="navlab only: job workers to run inside the server; with 0, start `nodrift worker` apart")
+    serve.add_argument("--devices", metavar="IDS",
+                       help="navlab only: comma-separated GPU ids, one per worker in turn (default: workers see "
+                            "every device)")
     serve.set_defaults(func=cmd_serve)
 
-    token = sub.add_parser("token", help="bearer tokens for HTTP")
-    tsub = token.add_subparsers(dest="token_command", required=True)
-    create = tsub.add_parser("create", help="print a new token bound to a role and arm (shown once)")
-    create.add_argument("--role", required=True)
-    create.add_argument("--arm")
+    token = command(sub, "token", "bearer tokens for HTTP",
+                    "Create, revoke and list the bearer tokens of `nodrift serve --transport http`; each token "
+                    "is bound to one role and arm, and the lab keeps only its hash.")
+    tsub = token.add_subparsers(dest="token_command", required=True, metavar="ACTION")
+    create = command(tsub, "create", "print a new token bound to a role and arm (shown once)")
+    create.add_argument("--role", required=True, help="the role the token's requests act as")
+    create.add_argument("--arm", help=ARM_HELP)
     lab_arg(create)
-    revoke = tsub.add_parser("revoke", help="revoke a token (by the token or its id)")
-    revoke.add_argument("token")
+    revoke = command(tsub, "revoke", "revoke a token (by the token or its id)")
+    revoke.add_argument("token", help="the token, or its id as `nodrift token list` shows it")
     lab_arg(revoke)
-    lst = tsub.add_parser("list", help="list tokens (ids, roles, arms; never the tokens)")
+    lst = command(tsub, "list", "list tokens (ids, roles, arms; never the tokens)")
     lab_arg(lst)
     token.set_defaults(func=cmd_token)
 
-    audit = sub.add_parser("audit", help="read the audit log of every server in the lab")
+    audit = command(sub, "audit", "read the audit log of every server in the lab",
+                    "Print the audit log of every server in the lab in time order: one row per tool call with "
+                    "its role, arm, outcome and duration. Filters combine.")
     lab_arg(audit)
-    audit.add_argument("--role")
-    audit.add_argument("--tool")
-    audit.add_argument("--outcome", choices=["ok", "error", "refused", "crash"])
-    audit.add_argument("--since", help="ISO time, e.g. 2026-12-01 or 2026-12-01T10:00")
-    audit.add_argument("--limit", type=int, default=1000)
-    audit.add_argument("--json", action="store_true")
+    audit.add_argument("--role", help="only calls made by this role")
+    audit.add_argument("--tool", help="only calls of this tool")
+    audit.add_argument("--outcome", choices=["ok", "error", "refused", "crash"], help="only calls with this outcome")
+    audit.add_argument("--since", metavar="ISO", help="only calls at or after this time, e.g. 2026-12-01 or "
+                                                      "2026-12-01T10:00")
+    audit.add_argument("--limit", type=int, default=1000, metavar="N", help="at most this many rows per server")
+    audit.add_argument("--json", action="store_true", help="print the rows as JSON instead of a table")
     audit.set_defaults(func=cmd_audit)
 
-    kk = sub.add_parser("kkanbu", help="manage kkanbu profiles")
-    ksub = kk.add_subparsers(dest="kkanbu_command", required=True)
-    example = ksub.add_parser("load-example", help="load the shipped example researcher profile")
-    example.add_argument("--name", default="example")
+    kk = command(sub, "kkanbu", "manage kkanbu profiles",
+                 "Manage the lab's kkanbu profiles: load the shipped example, freeze a profile into a snapshot "
+                 "(what `nodrift serve kkanbu --frozen` answers from).")
+    ksub = kk.add_subparsers(dest="kkanbu_command", required=True, metavar="ACTION")
+    example = command(ksub, "load-example", "load the shipped example researcher profile")
+    example.add_argument("--name", default="example", help="the profile name to load it as")
     lab_arg(example)
-    freeze = ksub.add_parser("freeze", help="freeze a profile into a snapshot; prints its hash")
-    freeze.add_argument("profile")
-    freeze.add_argument("--name", default="")
+    freeze = command(ksub, "freeze", "freeze a profile into a snapshot; prints its hash")
+    freeze.add_argument("profile", help="the profile to freeze")
+    freeze.add_argument("--name", default="", help="a name for the snapshot (default: the profile and the time)")
     lab_arg(freeze)
     kk.set_defaults(func=cmd_kkanbu)
 
-    worker = sub.add_parser("worker", help="run navlab jobs of a lab until stopped")
+    worker = command(sub, "worker", "run navlab jobs of a lab until stopped",
+                     "Run the lab's queued navlab jobs, each in its own process group, until stopped (or run "
+                     "workers inside the server: `nodrift serve navlab --workers N`).")
     lab_arg(worker)
-    worker.add_argument("--device", help="the GPU this worker's jobs see")
-    worker.add_argument("--max-jobs", type=int)
+    add_worker_arguments(worker)
     worker.set_defaults(func=cmd_worker)
 
-    loop = sub.add_parser("loop", help="a scripted headless run of the research loop, every role over MCP")
-    loop.add_argument("--stream", default="pil-control")
-    loop.add_argument("--batches", type=int, default=1)
-    loop.add_argument("--arm")
-    loop.add_argument("--scale", choices=["tiny", "small", "paper"], default="small")
+    loop = command(sub, "loop", "a scripted headless run of the research loop, every role over MCP",
+                   "A scripted headless run of the research loop: every role is an MCP client of `nodrift serve` "
+                   "subprocesses, with job workers; prints the cards, kkanbu consults and refusals it saw.")
+    loop.add_argument("--stream", default="pil-control", help="the paradigm stream whose anchor the cards start from")
+    loop.add_argument("--batches", type=int, default=1, metavar="N", help="batches of cards to run")
+    loop.add_argument("--arm", help=ARM_HELP)
+    loop.add_argument("--scale", choices=["tiny", "small", "paper"], default="small",
+                      help="anchor size: tiny (seconds, tests), small (minutes on a CPU), paper (the paper's, GPU)")
     loop.add_argument("--no-replicates", action="store_true", help="stop after seed 1 of each card")
-    loop.add_argument("--kkanbu-profile", help="the profile to freeze and consult (default: the lab's only one)")
+    loop.add_argument("--kkanbu-profile", metavar="PROFILE",
+                      help="the profile to freeze and consult (default: the lab's only one)")
     lab_arg(loop)
     loop.set_defaults(func=cmd_loop)
 
-    demo = sub.add_parser("demo", help="the main job: one batch of PIL control end to end, on CPU, small scale")
-    demo.add_argument("--lab", default="nodrift-demo-lab", help="lab directory (default: ./nodrift-demo-lab)")
-    demo.add_argument("--arm", default="with-kkanbu", choices=["with-kkanbu", "without-kkanbu"])
+    demo = command(sub, "demo", "the main job: one batch of PIL control end to end, on CPU, small scale",
+                   "The main job end to end on a CPU: load and freeze the example kkanbu profile, run one batch "
+                   "of the PIL-control stream, print the card, its density-success plot and where the audit "
+                   "trail is.")
+    demo.add_argument("--lab", default="nodrift-demo-lab", metavar="DIR", help="lab directory, created if missing")
+    demo.add_argument("--arm", default="with-kkanbu", choices=["with-kkanbu", "without-kkanbu"],
+                      help="the research arm")
     demo.add_argument("--no-replicates", action="store_true", help="stop after seed 1 (the verdict then waits)")
-    demo.add_argument("--scale", choices=["tiny", "small"], default="small", help="tiny: seconds of training (tests)")
+    demo.add_argument("--scale", choices=["tiny", "small"], default="small",
+                      help="tiny (seconds of training, for tests) or small (minutes)")
     demo.set_defaults(func=cmd_demo)
 
-    tr = sub.add_parser("trace", help="the chain behind a card: consult -> proposal -> card -> jobs -> ...")
-    tr.add_argument("card")
+    tr = command(sub, "trace", "the chain behind a card: consult -> proposal -> card -> jobs -> ...",
+                 "Print the chain behind a card: kkanbu consult -> proposal -> card -> jobs -> results -> "
+                 "verdict.")
+    tr.add_argument("card", help="the card id")
     lab_arg(tr)
     tr.set_defaults(func=cmd_trace)
 
-    export = sub.add_parser("export", help="client configuration for Claude Code or Claude Desktop")
-    export.add_argument("client", choices=["claude-code", "claude-desktop"])
-    export.add_argument("--arm")
-    export.add_argument("--out", default=".", help="claude-code: folder for .mcp.json and .claude/")
+    export = command(sub, "export", "client configuration for Claude Code or Claude Desktop",
+                     "Client configuration: for Claude Code, .mcp.json and .claude/ (every role a sub-agent with "
+                     "its own servers); for Claude Desktop, the mcpServers block, printed.")
+    export.add_argument("client", choices=["claude-code", "claude-desktop"], help="the MCP client to configure")
+    export.add_argument("--arm", help=ARM_HELP)
+    export.add_argument("--out", default=".", metavar="DIR", help="claude-code: folder for .mcp.json and .claude/")
     lab_arg(export)
     export.set_defaults(func=cmd_export)
 
-    nav = sub.add_parser("navlab", help="navlab tools: the Go1 locomotion policy")
-    nsub = nav.add_subparsers(dest="navlab_command", required=True)
-    for name, text in (("train-locomotion", "PPO-train the Go1 joystick policy in MJX (a GPU job; --steps, --envs, "
-                                            "--out, --time-limit-s ...)"),
-                       ("locomotion-report", "tracking report (table + plot) of a Go1 policy file (--policy, --out ...)")):
-        nsub.add_parser(name, help=text, add_help=False)  # options: the entry point's own (main passes them)
+    nav = command(sub, "navlab", "navlab tools: the Go1 locomotion policy",
+                  "navlab tools: train the Go1 body's locomotion policy, and report how well a policy tracks "
+                  "velocity commands.")
+    nsub = nav.add_subparsers(dest="navlab_command", required=True, metavar="ACTION")
+    train = command(nsub, "train-locomotion", "PPO-train the Go1 joystick policy in MJX (a GPU job)", TRAIN_DESCRIPTION)
+    add_train_arguments(train)
+    report = command(nsub, "locomotion-report", "tracking report (table + plot) of a Go1 policy file",
+                     REPORT_DESCRIPTION)
+    add_report_arguments(report)
     nav.set_defaults(func=cmd_navlab)
 
-    roles = sub.add_parser("roles", help="print the role x tool table")
-    roles.add_argument("--arm")
+    roles = command(sub, "roles", "print the role x tool table",
+                    "Print the role x tool table of the manifest for one arm: which role may call which tool of "
+                    "each server.")
+    roles.add_argument("--arm", help=ARM_HELP)
     roles.set_defaults(func=cmd_roles)
     return p
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    p = parser()
-    args, extra = p.parse_known_args(argv)
-    if args.command == "navlab":
-        args.args = extra
-    elif extra:
-        p.error(f"unrecognized arguments: {' '.join(extra)}")
+    args = parser().parse_args(argv)
     try:
         return args.func(args)
     except (CliError, *USER_ERRORS, *_library_errors()) as exc:

@@ -6,6 +6,7 @@ a handler's exception fails the job with its message, the traceback stays in the
 
 from __future__ import annotations
 
+import argparse
 import logging
 import sys
 import time
@@ -14,6 +15,7 @@ from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
+from navlab.cli_style import ArgumentParser
 from navlab.jobs.handlers import load
 from navlab.jobs.queue import Job, JobQueue
 
@@ -60,6 +62,20 @@ def run(lab_root: Path, job_id: str) -> int:
     return 0
 
 
-if __name__ == "__main__":
+def runner_parser() -> argparse.ArgumentParser:
+    p = ArgumentParser(prog="python -m navlab.jobs.runner",
+                       description="Run one claimed job of a lab in this process and record its outcome "
+                                   "(a worker starts it; its output is the job's log).")
+    p.add_argument("lab", type=Path, help="the lab directory holding the job queue")
+    p.add_argument("job_id", help="the id of the job to run")
+    return p
+
+
+def main(argv: list[str] | None = None) -> int:
+    args = runner_parser().parse_args(argv)
     logging.basicConfig(stream=sys.stderr, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    sys.exit(run(Path(sys.argv[1]), sys.argv[2]))
+    return run(args.lab, args.job_id)
+
+
+if __name__ == "__main__":
+    sys.exit(main())

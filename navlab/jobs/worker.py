@@ -7,6 +7,7 @@ give each worker its own device: the job's process then sees only that one.
 
 from __future__ import annotations
 
+import argparse
 import ctypes
 import logging
 import os
@@ -18,6 +19,7 @@ import time
 from pathlib import Path
 from typing import Protocol
 
+from navlab.cli_style import ArgumentParser
 from navlab.jobs.queue import Job, JobQueue
 
 log = logging.getLogger("navlab.worker")
@@ -121,21 +123,37 @@ class Worker:
                                                   f"(killed, or out of memory?); see the job log")
 
 
-def main(argv: list[str] | None = None) -> int:
-    """``python -m navlab.jobs.worker LAB [--device D] [--max-jobs N] [--idle-exit S]``."""
-    import argparse
+def add_worker_arguments(p: argparse.ArgumentParser) -> None:
+    """The options of a worker (``python -m navlab.jobs.worker`` and ``nodrift worker``)."""
+    p.add_argument("--device", metavar="ID", help="the GPU this worker's jobs see, as CUDA_VISIBLE_DEVICES "
+                                                  "(default: every device this process sees)")
+    p.add_argument("--max-jobs", type=int, metavar="N", help="exit after running this many jobs (default: no limit)")
+    p.add_argument("--idle-exit", type=float, metavar="S",
+                   help="exit after this many seconds with no queued job (default: wait for jobs forever)")
 
-    p = argparse.ArgumentParser(prog="navlab-worker")
-    p.add_argument("lab")
-    p.add_argument("--device", help="the GPU this worker's jobs see (CUDA_VISIBLE_DEVICES)")
-    p.add_argument("--max-jobs", type=int)
-    p.add_argument("--idle-exit", type=float, help="exit after this many idle seconds")
-    args = p.parse_args(argv)
+
+def worker_parser() -> argparse.ArgumentParser:
+    p = ArgumentParser(prog="python -m navlab.jobs.worker",
+                       description="Run the queued navlab jobs of a lab, each in its own process group, until "
+                                   "stopped (SIGTERM ends the running job and fails it for a relaunch).")
+    p.add_argument("lab", help="the lab directory whose job queue to serve")
+    add_worker_arguments(p)
+    return p
+
+
+def run_worker(lab_root: str | Path, args: argparse.Namespace) -> int:
+    """Run a worker on ``lab_root`` with the options of :func:`add_worker_arguments`."""
     logging.basicConfig(stream=sys.stderr, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
-    worker = Worker(args.lab, device=args.device)
+    worker = Worker(lab_root, device=args.device)
     signal.signal(signal.SIGTERM, lambda *_: worker.stopping.set())
     worker.run(max_jobs=args.max_jobs, idle_exit_s=args.idle_exit)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    """``python -m navlab.jobs.worker LAB [--device D] [--max-jobs N] [--idle-exit S]``."""
+    args = worker_parser().parse_args(argv)
+    return run_worker(args.lab, args)
 
 
 if __name__ == "__main__":

@@ -23,6 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from navlab.locomotion.joystick import JoystickEnv, default_joystick_config, sample_command
+from navlab.locomotion.options import report_parser
 from navlab.locomotion.weights import Go1Policy, load_policy, policy_action
 
 REGIONS = ("standing", "turn_in_place", "lateral", "turning", "forward_fast", "forward_slow")
@@ -140,17 +141,15 @@ def write_report(policy_path: str | Path | None, out: str | Path, *, n_envs: int
     return res
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m navlab.locomotion.report")
-    ap.add_argument("--policy", default=None, help="policy .npz (default: the shipped one)")
-    ap.add_argument("--out", required=True)
-    ap.add_argument("--envs", type=int, default=1024)
-    ap.add_argument("--steps", type=int, default=500)
-    ap.add_argument("--seed", type=int, default=0)
-    a = ap.parse_args(argv)
+def run(a: argparse.Namespace) -> int:
+    """Write the report with the options of :func:`navlab.locomotion.options.add_report_arguments`."""
     res = write_report(a.policy, a.out, n_envs=a.envs, n_steps=a.steps, seed=a.seed)
     print(markdown_table(res), file=sys.stderr)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(report_parser().parse_args(argv))
 
 
 if __name__ == "__main__":

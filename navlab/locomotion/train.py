@@ -43,6 +43,7 @@ import optax
 from navlab.locomotion import physics as ph
 from navlab.locomotion import weights as wlib
 from navlab.locomotion.joystick import JoystickConfig, JoystickEnv, JoystickState, default_joystick_config
+from navlab.locomotion.options import train_parser
 from navlab.losses import gae, ppo_loss
 from navlab.nets import gaussian_entropy, gaussian_log_prob, mlp_apply, mlp_init, normalize
 from navlab.struct import pytree_dataclass
@@ -336,21 +337,8 @@ def train(*, steps: int, out: str | Path, envs: int | None = None, seed: int = 0
     return record
 
 
-def main(argv: list[str] | None = None) -> int:
-    ap = argparse.ArgumentParser(prog="python -m navlab.locomotion.train", description=__doc__.split("\n")[0])
-    ap.add_argument("--steps", type=float, default=2e8, help="env steps (Playground: 2e8)")
-    ap.add_argument("--envs", type=int, default=8192)
-    ap.add_argument("--seed", type=int, default=0)
-    ap.add_argument("--out", required=True, help="directory for go1_policy.npz")
-    ap.add_argument("--time-limit-s", type=float, default=None)
-    ap.add_argument("--save-every", type=int, default=5, help="chunks between intermediate saves")
-    ap.add_argument("--iterations-per-chunk", type=int, default=10)
-    ap.add_argument("--unroll", type=int, default=20)
-    ap.add_argument("--minibatches", type=int, default=32)
-    ap.add_argument("--epochs", type=int, default=4)
-    ap.add_argument("--eval-envs", type=int, default=1024)
-    ap.add_argument("--eval-steps", type=int, default=500)
-    a = ap.parse_args(argv)
+def run(a: argparse.Namespace) -> int:
+    """Train with the options of :func:`navlab.locomotion.options.add_train_arguments`."""
     cfg = default_loco_config().replace(iterations_per_chunk=a.iterations_per_chunk, unroll_length=a.unroll,
                                         num_minibatches=a.minibatches, update_epochs=a.epochs)
     rec = train(steps=int(a.steps), out=a.out, envs=a.envs, seed=a.seed, time_limit_s=a.time_limit_s,
@@ -358,6 +346,10 @@ def main(argv: list[str] | None = None) -> int:
     print(f"[train-locomotion] wrote {Path(a.out) / wlib.POLICY_FILE}: {rec.get('steps', 0):,} steps, "
           f"tracking {rec.get('final_tracking')}", file=sys.stderr, flush=True)
     return 0
+
+
+def main(argv: list[str] | None = None) -> int:
+    return run(train_parser().parse_args(argv))
 
 
 if __name__ == "__main__":
