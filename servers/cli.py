@@ -10,9 +10,10 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
-from navlab.cli_style import ArgumentParser
-from navlab.jobs.worker import add_worker_arguments
-from navlab.locomotion.options import REPORT_DESCRIPTION, TRAIN_DESCRIPTION, add_report_arguments, add_train_arguments
+from navlab.lab.jobs.worker import add_worker_arguments
+from navlab.sim.cli_style import ArgumentParser
+from navlab.sim.locomotion.options import (REPORT_DESCRIPTION, TRAIN_DESCRIPTION, add_report_arguments,
+                                           add_train_arguments)
 from servers import catalog
 from servers.app import NodriftServer, ServerConfig
 from servers.audit import read_lab_audit
@@ -28,7 +29,7 @@ USER_ERRORS = (LabError, ManifestError, TokenError, TransportError)
 def _library_errors() -> tuple[type[BaseException], ...]:
     from cards.errors import CardsError
     from kkanbu.errors import KkanbuError
-    from navlab.errors import NavlabError
+    from navlab.sim.errors import NavlabError
     from servers.loop import LoopError
 
     return (CardsError, KkanbuError, NavlabError, LoopError)
@@ -151,7 +152,7 @@ def cmd_kkanbu(args: argparse.Namespace) -> int:
 
 
 def cmd_worker(args: argparse.Namespace) -> int:
-    from navlab.jobs.worker import run_worker
+    from navlab.lab.jobs.worker import run_worker
 
     return run_worker(open_lab(args.lab).root, args)
 
@@ -199,12 +200,12 @@ def cmd_export(args: argparse.Namespace) -> int:
 
 
 def cmd_navlab(args: argparse.Namespace) -> int:
-    """``nodrift navlab train-locomotion | locomotion-report``: the navlab.locomotion entry points (JAX is
+    """``nodrift navlab train-locomotion | locomotion-report``: the navlab.sim.locomotion entry points (JAX is
     imported here, once the command is known)."""
     if args.navlab_command == "train-locomotion":
-        from navlab.locomotion.train import run
+        from navlab.sim.locomotion.train import run
     else:
-        from navlab.locomotion.report import run
+        from navlab.sim.locomotion.report import run
     return run(args)
 
 

@@ -8,14 +8,15 @@ import json
 import subprocess
 import sys
 
-from navlab.cli_style import ArgumentParser, shown_default
-from navlab.jobs.runner import runner_parser
-from navlab.jobs.worker import worker_parser
-from navlab.locomotion.options import report_parser, train_parser
+from navlab.sim.cli_style import ArgumentParser, shown_default
+from navlab.lab.jobs.runner import runner_parser
+from navlab.lab.jobs.worker import worker_parser
+from navlab.sim.locomotion.options import report_parser, train_parser
 from servers.cli import parser as nodrift_parser
 from tests.servers.support import ROOT, nodrift_cli
 
-ENTRY_POINTS = ("navlab.jobs.worker", "navlab.jobs.runner", "navlab.locomotion.train", "navlab.locomotion.report")
+ENTRY_POINTS = ("navlab.lab.jobs.worker", "navlab.lab.jobs.runner", "navlab.sim.locomotion.train",
+                "navlab.sim.locomotion.report")
 
 
 def has_real_default(action: argparse.Action) -> bool:
@@ -136,7 +137,7 @@ print("@@CODES", json.dumps(codes))
 
 
 def test_nodrift_worker_takes_the_workers_own_options(tmp_path):
-    """`nodrift worker` and `python -m navlab.jobs.worker` share one option list: --idle-exit ends an idle worker."""
+    """`nodrift worker` and `python -m navlab.lab.jobs.worker` share one option list: --idle-exit ends an idle worker."""
     done = nodrift_cli("worker", "--lab", str(tmp_path / "lab"), "--idle-exit", "0.2", "--max-jobs", "3")
     assert done.returncode == 0, done.stderr
     assert (tmp_path / "lab" / "runs").is_dir()
