@@ -4,7 +4,7 @@ Input models (the parts a caller writes) forbid unknown fields and validate ever
 through `cards.validate.Text` and every id through `cards.validate.Id`. Output models (the card
 projection, summaries, reports) are what `CardStore` returns.
 
-The seven parts (ARCHITECTURE.md §2): 1 `Header`, 2 `Motivation`, 3 `Design`, 4 `Expectation`
+The seven parts (docs/architecture.md §5): 1 `Header`, 2 `Motivation`, 3 `Design`, 4 `Expectation`
 (with its structured `FalsificationClause`), 5 `Results`, 6 `AnalysisRound` × 3, 7 `Register`.
 """
 

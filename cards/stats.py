@@ -1,6 +1,6 @@
 """Statistics of the evaluation sweep: composite, stratified percentile bootstrap, Student-t interval.
 
-Conventions (paper §3 / ARCHITECTURE.md §4):
+Conventions (paper §3; docs/architecture.md §5 and §8):
 
 - Densities δ ∈ (0.01, 0.02, 0.04, 0.08, 0.12, 0.16); S.δ = success % at δ.
 - composite = (S.01 + S.02 + S.04 + 1.5 S.08 + 2 S.12 + 2.5 S.16) / 9.

@@ -1,7 +1,7 @@
 """kkanbu — the research-taste oracle as a typed knowledge graph (library; knows nothing of MCP).
 
 Start with ``KkanbuStore(path)``, then ``store.of_who(name)`` for a ``Profile``; every MCP tool maps
-to one call on the store or the profile (see README section in the report / docstrings).
+to one call on the store or the profile (docs/architecture.md §6, and the docstrings).
 """
 
 from .config import KkanbuConfig

@@ -1,4 +1,4 @@
-"""``kkanbu_answer``: the five steps (ARCHITECTURE.md §2, paper appendix A.4).
+"""``kkanbu_answer``: the five steps (docs/architecture.md §6; the paper's appendix A.4).
 
 1–2. ``retrieve`` (retrieval.py). 3. Generation of ``{answer, llm_confidence,
 uncertainty_reasoning}`` through the chain: the caller's LLM (MCP sampling), the configured

@@ -43,7 +43,7 @@ class Status(str, Enum):
     rejected = "rejected"
 
 
-#: identity-first order used by context assembly (ARCHITECTURE.md §2); remaining types follow.
+#: identity-first order used by context assembly (docs/architecture.md §6); remaining types follow.
 IDENTITY_ORDER: tuple[str, ...] = (
     "value", "pattern", "preference", "reasoning", "observation",
     "debug_learning", "correction", "flag",
