@@ -1,6 +1,6 @@
 """The five paradigm streams and their anchor configurations (the parent of every first card).
 
-Each stream has a paper-scale anchor (ARCHITECTURE.md §4, paper appendix B), a small one that
+Each stream has a paper-scale anchor (docs/architecture.md §8; the paper's appendix B), a small one that
 trains in minutes on a CPU, and a tiny one for tests (seconds of training; the evaluation sweep is
 the pinned one at every scale). A workspace's parent names one as ``anchor:<stream>`` or
 ``anchor:<stream>@small`` / ``@tiny``. Trainer fields are overrides of the paradigm's defaults.

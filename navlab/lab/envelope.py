@@ -1,4 +1,4 @@
-"""The fair-comparison envelope (ARCHITECTURE.md §4): what every experiment keeps fixed.
+"""The fair-comparison envelope (docs/architecture.md §8): what every experiment keeps fixed.
 
 `check(...)` verifies each pinned item and says, for each, pass or fail and why. Plugins are read
 statically: they may add modules around the core network, never import or patch the simulation

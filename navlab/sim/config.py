@@ -2,7 +2,7 @@
 
 Everything here is a frozen dataclass from a ``default_*`` function; change it with
 ``dataclasses.replace`` (or ``cfg.replace(...)``), never by mutation. Trainer hyperparameters
-live with the trainers, not here. Values are the pinned envelope of ARCHITECTURE.md §4 unless the
+live with the trainers, not here. Values are the pinned envelope of docs/architecture.md §8 unless the
 docstring says a value is ours (documented choice, free to change outside the envelope).
 """
 
@@ -34,7 +34,7 @@ class RewardScales:
 
 @dataclasses.dataclass(frozen=True)
 class EnvConfig:
-    """The environment (envelope §4).
+    """The environment (the envelope: docs/architecture.md §8).
 
     Our choices (not pinned): ``clearance`` (start/goal keep 0.5 m between the robot disc and any
     tree or wall), ``min_start_goal`` (10 m straight-line start-goal distance), ``max_trees``

@@ -1,6 +1,6 @@
 """Inference-time filters: wrappers around a ``policy_fn(params, obs [B, 75]) -> command [B, 3]``.
 
-A filter is its own class of result (ARCHITECTURE.md §4): it changes what a trained policy emits
+A filter is its own class of result (docs/architecture.md §8): it changes what a trained policy emits
 without touching its weights, so it is reported beside, not inside, a paradigm's numbers. Each
 filter reads only what it declares; the collision-cone filter reads the 64 LiDAR values of the
 observation and the emitted command, nothing else.

@@ -1,6 +1,6 @@
 """Networks of navlab's trainers as plain JAX init/apply pairs over parameter pytrees.
 
-Observation layout (float32 [..., 75], the pinned envelope of ARCHITECTURE.md §4):
+Observation layout (float32 [..., 75], the pinned envelope of docs/architecture.md §8):
 
     [0]      goal distance / (30 √2), clipped to [0, 1]
     [1]      heading to goal, in [-1, 1]

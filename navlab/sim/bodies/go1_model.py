@@ -2,7 +2,7 @@
 
 Why generate it rather than load a package's file: MuJoCo Menagerie is not on PyPI (its PyPI
 namesake downloads at run time and fails offline), ``robot-descriptions`` clones git at import, and
-MuJoCo Playground's Go1 loads Menagerie by ``git clone`` (see shared/reference/simulation-facts.md).
+MuJoCo Playground's Go1 loads Menagerie by ``git clone`` (its ``registry.load`` fails offline).
 The physical figures are few, so we write them here, each with its source, and build the model in
 code: nothing to download, no mesh files, and exactly the contacts MJX needs.
 
@@ -20,7 +20,7 @@ Figures and sources
   random actions at batch 64 for 100 control steps, 88 env-steps reached |qvel| > 200 (up to 1e16) with
   implicitfast, 7 with implicitfast + 4 iterations, 0 with Euler (max |qvel| 42). Timestep 0.004 s, Kp 35, Kd 0.5 (as joint damping, Playground joystick sets
   ``dof_damping[6:] = Kd`` and ``gainprm/biasprm`` to Kp): Playground ``go1/joystick.py``
-  (``sim_dt``, ``Kp``, ``Kd``) and shared/reference/simulation-facts.md.
+  (``sim_dt``, ``Kp``, ``Kd``).
 - Ours: pyramidal friction cone with condim 3 (MJX does not implement condim 1 with the elliptic cone
   that Menagerie uses); the floor is the only other colliding geom; trunk / leg capsules are
   visual-only (contype = conaffinity = 0), so the only contact pairs are the four foot–floor pairs.

@@ -35,7 +35,7 @@ CTRL_DT = gm.TIMESTEP * N_SUBSTEPS
 MIN_HEIGHT = 0.15
 MAX_TILT_DEG = 60.0
 OBS_CLIP = 100.0  # ours: joint velocities of a standing / walking Go1 stay well below 30 rad/s
-# Command ranges the policy is trained over (navlab's envelope: ARCHITECTURE.md §4).
+# Command ranges the policy is trained over (navlab's envelope: docs/architecture.md §8).
 CMD_LOW = (0.0, -0.6, -1.2)
 CMD_HIGH = (1.5, 0.6, 1.2)
 
