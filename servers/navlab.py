@@ -2,7 +2,8 @@
 
 Training and evaluation never run inside a tool call: a tool submits jobs and returns their ids;
 worker processes (``nodrift worker``, or ``--workers N`` embedded in this server) run them. JAX is
-imported only by the job processes and by the few tools that compute (envelope hash, plots).
+imported only by the job processes: the envelope hash is computed from file bytes
+(`navlab.sim.sweep`), and plots draw recorded arrays with matplotlib.
 """
 
 from __future__ import annotations

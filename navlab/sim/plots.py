@@ -120,7 +120,7 @@ def rollout_episode_png(data: dict, episode: int, out: Path, step: int | None = 
     names = {0: "running", 1: "success", 2: "collision", 3: "timeout", 4: "fall", 5: "invalid_action"}
     title = (f"density {float(data['density'][e]):.2f} episode {int(data['index'][e])}: "
              f"{names.get(int(data['outcome'][e]), '?')} after {n} steps (LiDAR at step {k})")
-    render_episode(data["trees"][e], data["start"][e], data["goal"][e], path, lidar_step=k,
+    render_episode(data["trees"][e], data["start"][e], data["goal"][e], path, lidar_step=k if n else None,
                    lidar_ranges=data["lidar"][e, k] if n else None, yaws=yaws, mask=data["mask"][e], title=title,
                    out=out)
     return Path(out)
