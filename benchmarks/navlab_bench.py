@@ -118,7 +118,7 @@ def bench_eval() -> dict:
     from navlab.sim.evaluation import evaluate, evaluation_set
     t = time.time(); evaluation_set(); t_set = time.time() - t
     pol, params = mlp_policy()
-    t = time.time(); r1 = evaluate(pol, params); first = time.time() - t
+    t = time.time(); evaluate(pol, params); first = time.time() - t
     t = time.time(); r2 = evaluate(pol, params); second = time.time() - t
     print(f"eval sweep MLP(512,256,128) random weights: evaluation set {t_set:.1f}s, first call {first:.1f}s "
           f"(incl. compile), second {second:.1f}s; composite {r2.composite:.2f}; forests_hash {r2.forests_hash[:16]}", flush=True)

@@ -211,7 +211,7 @@ class Workspaces:
 
     def set_config(self, card_id: str, changes: dict[str, Any]) -> ExperimentConfig:
         """Apply dotted-key changes ({'trainer.learning_rate': 3e-4}; None removes a key), validated."""
-        path = self._existing(card_id)
+        self._existing(card_id)
         data = self.config(card_id).model_dump(mode="json", exclude_none=True)
         for key, value in changes.items():
             data = set_dotted(data, key, value)

@@ -24,7 +24,6 @@ import functools
 import json
 import time
 from pathlib import Path
-from typing import Any
 
 import jax
 import jax.numpy as jnp
@@ -206,7 +205,6 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     refill = int(refill or max(batch // 4, 16))
     ro = _rollout_for(cfg, ecfg, int(batch), int(segment), refill, noise)
     noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)  # the episode stream uses PRNGKey(seed)
-    env = ro.env
     steps_per_wp = int(round(WAYPOINT_DT / cfg.ctrl_dt))
     t0 = time.time()
     key = jax.random.PRNGKey(seed)

@@ -20,10 +20,8 @@ from __future__ import annotations
 import dataclasses
 import functools
 import hashlib
-import json
 import math
 import time
-from pathlib import Path
 from typing import Any, Callable
 
 import jax
@@ -31,12 +29,11 @@ import jax.numpy as jnp
 import numpy as np
 
 from navlab.sim import planner
-from navlab.sim.config import (EVAL_DENSITIES, EnvConfig, ExpertConfig, PlannerConfig, default_config,
-                           default_planner_config, max_trees_for, validate_density)
+from navlab.sim.config import (EVAL_DENSITIES, ExpertConfig, PlannerConfig, default_planner_config)
 from navlab.sim.env import COLLISION, FALL, INVALID_ACTION, SUCCESS, TIMEOUT, NavEnv, make_env
-from navlab.sim.errors import EpisodesError, PlannerError, PolicyError
+from navlab.sim.errors import PlannerError, PolicyError
 from navlab.sim.forest import Episode, episode_from_np, sample_episode_np
-from navlab.sim.sweep import COMPOSITE_WEIGHTS, EVAL_SEED, EvalConfig, composite, eval_env_config, eval_hash, validate
+from navlab.sim.sweep import COMPOSITE_WEIGHTS, EvalConfig, composite, eval_env_config, eval_hash, validate
 
 @dataclasses.dataclass
 class EvalResult:

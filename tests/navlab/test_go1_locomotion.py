@@ -42,7 +42,7 @@ def test_tiny_ppo_run_writes_a_loadable_policy_with_its_record(tmp_path):
     cfg = default_loco_config().replace(num_envs=8, unroll_length=8, num_minibatches=2, update_epochs=2,
                                         policy_hidden=(16, 16), value_hidden=(16, 16), iterations_per_chunk=2)
     seen = []
-    rec = train(steps=8 * 8 * 2 * 3, out=tmp_path, config=cfg, eval_envs=4, eval_steps=60, save_every=1,
+    train(steps=8 * 8 * 2 * 3, out=tmp_path, config=cfg, eval_envs=4, eval_steps=60, save_every=1,
                 progress=seen.append)
     assert [p["steps"] for p in seen] == [128, 256, 384]
     assert all(np.isfinite(p["reward"]) and p["steps_per_s"] > 0 for p in seen)

@@ -91,7 +91,7 @@ def markdown_table(result: dict, record: dict | None = None) -> str:
     for name, r in rows:
         lines.append(f"| {name} | {r['n_envs']} | {r['err_vx']:.3f} | {r['err_vy']:.3f} | "
                      f"{r['err_vyaw']:.3f} | {r['fall_rate']:.3f} |")
-    head = [f"# Go1 locomotion tracking report", "",
+    head = ["# Go1 locomotion tracking report", "",
             f"{result['overall']['n_envs']} envs × {result['n_steps']} control steps (50 Hz), warm-up "
             f"{result['warmup']} steps, seed {result['seed']}."]
     if record is not None:
