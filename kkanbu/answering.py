@@ -11,17 +11,16 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from . import validate as V
+from .curious import expire_answer_sessions
 from .llm import (DeterministicGenerator, GenerationRequest, arun_chain, as_generators,
                   extract_json, run_chain, text_value, unit_value)
 from .models import AnswerResult, ContextBundle, ContextNode
+from .records import ProfileRecords
 from .retrieval import FORMAT, retrieve, term_hits
-from .store import canonical_json
-
-if TYPE_CHECKING:
-    from .profile import Profile
+from .tables import canonical_json
 
 HISTORY_TURNS = 6  #: previous exchanges of the session sent as chat history
 
@@ -45,7 +44,7 @@ def parse_answer(text: str) -> dict:
             "uncertainty_reasoning": text_value(obj, "uncertainty_reasoning", required=False)}
 
 
-def prepare(profile: "Profile", question: str, session_id: str | None, dry: bool = False) -> Plan:
+def prepare(profile: ProfileRecords, question: str, session_id: str | None, dry: bool = False) -> Plan:
     question = V.question(question)
     history: list[dict] = []
     note = ""
@@ -58,7 +57,7 @@ def prepare(profile: "Profile", question: str, session_id: str | None, dry: bool
                     "continued in a new session")
             session_id = None
     if session_id is not None:
-        turns = profile._session_turns(session_id)
+        turns = profile.session_turns(session_id)
         for t in turns[-2 * HISTORY_TURNS:]:
             history.append({"role": "user" if t["speaker"] == "question" else "assistant",
                             "content": t["content"]})
@@ -127,12 +126,12 @@ def _lower_first(s: str) -> str:
         else s[:1].lower() + s[1:]
 
 
-def _chain(profile: "Profile", plan: Plan, llm: Any) -> list:
+def _chain(profile: ProfileRecords, plan: Plan, llm: Any) -> list:
     gens = as_generators(llm, timeout_s=profile.config.llm_timeout_s)
     return gens + [DeterministicGenerator(lambda _req: grounded_answer(plan.bundle))]
 
 
-def finalize(profile: "Profile", plan: Plan, outcome, role: str, stream: str,
+def finalize(profile: ProfileRecords, plan: Plan, outcome, role: str, stream: str,
              distilled: list[str]) -> AnswerResult:
     cfg = profile.config
     v = outcome.value
@@ -151,7 +150,7 @@ def finalize(profile: "Profile", plan: Plan, outcome, role: str, stream: str,
         sid = plan.session_id
         if sid is None:
             sid = profile.start_session("answer", role=role, stream=stream).id
-        profile._append_turns(sid, [("question", plan.question, {}),
+        profile.append_turns(sid, [("question", plan.question, {}),
                                     ("answer", v["answer"], {"confidence": conf,
                                                              "node_ids": node_ids})])
         cur = s.conn.execute(
@@ -172,18 +171,18 @@ def finalize(profile: "Profile", plan: Plan, outcome, role: str, stream: str,
         session_note=plan.note)
 
 
-def answer(profile: "Profile", question: str, session_id: str | None, *, role: str = "",
+def answer(profile: ProfileRecords, question: str, session_id: str | None, *, role: str = "",
            stream: str = "", llm: Any = None) -> AnswerResult:
     plan = prepare(profile, question, session_id)
-    distilled = profile.expire_sessions()
+    distilled = expire_answer_sessions(profile)
     outcome = run_chain(_chain(profile, plan, llm), plan.request, parse_answer)
     return finalize(profile, plan, outcome, role, stream, distilled)
 
 
-async def answer_async(profile: "Profile", question: str, session_id: str | None, *,
+async def answer_async(profile: ProfileRecords, question: str, session_id: str | None, *,
                        role: str = "", stream: str = "", llm: Any = None) -> AnswerResult:
     plan = prepare(profile, question, session_id)
-    distilled = profile.expire_sessions()
+    distilled = expire_answer_sessions(profile)
     outcome = await arun_chain(_chain(profile, plan, llm), plan.request, parse_answer)
     return finalize(profile, plan, outcome, role, stream, distilled)
 

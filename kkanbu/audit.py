@@ -24,13 +24,10 @@ from __future__ import annotations
 
 import json
 from collections import defaultdict
-from typing import TYPE_CHECKING
 
 from .models import AuditFinding, AuditResult, LedgerEntry
 from .text import jaccard, negated, recommendation, sentences, stems
-
-if TYPE_CHECKING:
-    from .profile import Profile
+from .records import ProfileRecords
 
 _COLS = ("id", "profile", "snapshot_hash", "session_id", "role", "stream", "question", "answer",
          "llm_confidence", "graph_confidence", "confidence", "flagged", "uncertainty_reasoning",
@@ -44,7 +41,7 @@ def _entry(row: tuple) -> LedgerEntry:
     return LedgerEntry(**d)
 
 
-def ledger_entries(profile: "Profile", limit: int = 50, offset: int = 0) -> list[LedgerEntry]:
+def ledger_entries(profile: ProfileRecords, limit: int = 50, offset: int = 0) -> list[LedgerEntry]:
     """The ledger of the person's profile (newest last), paged."""
     rows = profile.store.q(f"SELECT {', '.join(_COLS)} FROM ledger WHERE profile = ? ORDER BY id "
                            "LIMIT ? OFFSET ?", (profile.ledger_profile, int(limit), int(offset)))
@@ -64,7 +61,7 @@ def _stance(answer: str, node_text: str, node_neg: bool) -> int:
     return (votes > 0) - (votes < 0)
 
 
-def audit(profile: "Profile", session_id: str | None = None, stream: str | None = None) -> AuditResult:
+def audit(profile: ProfileRecords, session_id: str | None = None, stream: str | None = None) -> AuditResult:
     cfg = profile.config
     rows = profile.store.q(f"SELECT {', '.join(_COLS)} FROM ledger WHERE profile = ? ORDER BY id",
                            (profile.ledger_profile,))
@@ -74,7 +71,7 @@ def audit(profile: "Profile", session_id: str | None = None, stream: str | None 
 
     def text_of(nid: str) -> tuple[str, bool] | None:
         if nid not in node_text:
-            n = profile._node_or_none(nid)
+            n = profile.find_node(nid)
             node_text[nid] = (n.content, negated(n.content)) if n else ("", False)
         return node_text[nid] if node_text[nid][0] else None
 

@@ -14,8 +14,9 @@
 
 from __future__ import annotations
 
+import datetime as _dt
 import re
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from . import validate as V
 from .errors import GenerationError, InvalidInputError
@@ -23,9 +24,7 @@ from .llm import (CallableGenerator, DeterministicGenerator, GenerationRequest, 
                   as_generators, extract_json, run_chain, text_value, unit_value)
 from .models import CuriousTurn, Gap, GatekeeperVerdict, Node, NodeSpec, EdgeSpec, ProposalResult
 from .text import keywords, sentences
-
-if TYPE_CHECKING:
-    from .profile import Profile
+from .records import ProfileRecords
 
 DEPTHS = ("value", "identity", "formative")
 
@@ -60,7 +59,7 @@ def gatekeeper(question: str) -> str | None:
 
 
 # --- gaps ------------------------------------------------------------------------------------------
-def find_gaps(profile: "Profile") -> list[Gap]:
+def find_gaps(profile: ProfileRecords) -> list[Gap]:
     nodes = profile.nodes(status="active")
     g = profile.graph()
     explored = {s.get("gap_key") for s in _past_states(profile)}
@@ -107,7 +106,7 @@ def _gap_key(gap: Gap) -> str:
     return f"{gap.kind}:{gap.node_type or ''}:{','.join(gap.node_ids)}"
 
 
-def _past_states(profile: "Profile") -> list[dict]:
+def _past_states(profile: ProfileRecords) -> list[dict]:
     import json
 
     return [json.loads(r[0]) for r in profile.store.q(
@@ -115,7 +114,7 @@ def _past_states(profile: "Profile") -> list[dict]:
 
 
 # --- questions -------------------------------------------------------------------------------------
-def template_question(profile: "Profile", gap: Gap, depth: str, last_reply: str = "") -> str:
+def template_question(profile: ProfileRecords, gap: Gap, depth: str, last_reply: str = "") -> str:
     def c(i: int = 0) -> str:
         return profile.node(gap.node_ids[i]).content.rstrip(".")
 
@@ -157,12 +156,12 @@ def _parse_question(text: str) -> dict:
     return {"question": text_value(obj, "question")}
 
 
-def _graph_summary(profile: "Profile", limit: int = 30) -> str:
+def _graph_summary(profile: ProfileRecords, limit: int = 30) -> str:
     nodes = sorted(profile.nodes(status="active"), key=lambda n: (-n.confidence, n.id))[:limit]
     return "\n".join(f"- [{n.id}] {n.node_type} ({n.confidence:.2f}) {n.content}" for n in nodes) or "(empty)"
 
 
-def _question_request(profile: "Profile", gap: Gap, depth: str, thread: list[dict]) -> GenerationRequest:
+def _question_request(profile: ProfileRecords, gap: Gap, depth: str, thread: list[dict]) -> GenerationRequest:
     system = ("You interview a researcher to learn their research taste (values, what counts as a "
               "real result, how they reason), never their tools, editors or formats. Ask exactly ONE "
               f"question at {depth} depth"
@@ -190,7 +189,7 @@ class _Tagged:
         return self.gen.generate(request)
 
 
-def _ask(profile: "Profile", gap: Gap, depth: str, thread: list[dict], llm: Any):
+def _ask(profile: ProfileRecords, gap: Gap, depth: str, thread: list[dict], llm: Any):
     rejected: list[GatekeeperVerdict] = []
     fallback_q = template_question(profile, gap, depth,
                                    next((t["content"] for t in reversed(thread)
@@ -215,37 +214,37 @@ def _ask(profile: "Profile", gap: Gap, depth: str, thread: list[dict], llm: Any)
 
 
 # --- the interview ---------------------------------------------------------------------------------
-def curious_start(profile: "Profile", role: str = "operator", llm: Any = None) -> CuriousTurn:
-    profile._require_writable("curious_start")
+def curious_start(profile: ProfileRecords, role: str = "operator", llm: Any = None) -> CuriousTurn:
+    profile.require_writable("curious_start")
     gap = find_gaps(profile)[0]
     out, rejected = _ask(profile, gap, "value", [], llm)
     q = out.value["question"]
     state = {"gap": gap.model_dump(), "gap_key": _gap_key(gap), "turn": 0}
     with profile.store.tx():
         sess = profile.start_session("curious", role=role, state=state)
-        profile._append_turns(sess.id, [("kkanbu", q, {"depth": "value", "generator": out.generator,
+        profile.append_turns(sess.id, [("kkanbu", q, {"depth": "value", "generator": out.generator,
                                                        "rejected": [r.model_dump() for r in rejected]})])
     return CuriousTurn(session_id=sess.id, profile=profile.name, turn=0, depth="value", gap=gap,
                        question=q, done=False, rejected_questions=rejected, generator=out.generator,
                        attempts=out.attempts)
 
 
-def curious_reply(profile: "Profile", session_id: str, reply: str, finish: bool = False,
+def curious_reply(profile: ProfileRecords, session_id: str, reply: str, finish: bool = False,
                   llm: Any = None) -> CuriousTurn:
-    profile._require_writable("curious_reply")
+    profile.require_writable("curious_reply")
     reply = V.question(reply, "reply", V.MAX_REPLY_BYTES)
     sess = profile.session(session_id, kind="curious")
     if sess.status != "open":
         raise InvalidInputError(f"curious session {session_id!r} is {sess.status}; start a new "
                                 "interview with curious_start()")
-    state = profile._session_state(session_id)
+    state = profile.session_state(session_id)
     gap = Gap(**state["gap"])
     turn = state["turn"] + 1
-    thread = profile._session_turns(session_id) + [{"speaker": "person", "content": reply, "detail": {}}]
+    thread = profile.session_turns(session_id) + [{"speaker": "person", "content": reply, "detail": {}}]
     if finish or turn >= profile.config.curious_depth:
         props = distill_interview(profile, session_id, gap, thread, llm)
         with profile.store.tx():
-            profile._append_turns(session_id, [("person", reply, {})], {**state, "turn": turn},
+            profile.append_turns(session_id, [("person", reply, {})], {**state, "turn": turn},
                                   status="distilled")
         return CuriousTurn(session_id=session_id, profile=profile.name, turn=turn, depth=None, gap=gap,
                            question=None, done=True, proposals=props.nodes,
@@ -255,7 +254,7 @@ def curious_reply(profile: "Profile", session_id: str, reply: str, finish: bool 
     out, rejected = _ask(profile, gap, depth, thread, llm)
     q = out.value["question"]
     with profile.store.tx():
-        profile._append_turns(session_id, [("person", reply, {}),
+        profile.append_turns(session_id, [("person", reply, {}),
                                            ("kkanbu", q, {"depth": depth, "generator": out.generator,
                                                           "rejected": [r.model_dump() for r in rejected]})],
                               {**state, "turn": turn})
@@ -294,7 +293,7 @@ def parse_proposals(text: str) -> dict:
     return {"nodes": out_nodes, "edges": edges}
 
 
-def _check_endpoints(profile: "Profile", value: dict) -> str | None:
+def _check_endpoints(profile: ProfileRecords, value: dict) -> str | None:
     n = len(value["nodes"])
     for e in value["edges"]:
         for end in (e["source"], e["target"]):
@@ -302,7 +301,7 @@ def _check_endpoints(profile: "Profile", value: dict) -> str | None:
                 if not end[1:].isdigit() or int(end[1:]) >= n:
                     return f"edge endpoint {end!r} is out of range"
             else:
-                node = profile._node_or_none(end)
+                node = profile.find_node(end)
                 if node is None or node.status != "active":
                     return f"edge endpoint {end!r} is not an active node of this profile"
         if e["source"] == e["target"]:
@@ -323,7 +322,7 @@ def _specs(value: dict, meta: dict) -> list[NodeSpec]:
     return specs
 
 
-def propose_via_chain(profile: "Profile", request: GenerationRequest, fallback: dict, source: str,
+def propose_via_chain(profile: ProfileRecords, request: GenerationRequest, fallback: dict, source: str,
                       meta: dict, llm: Any) -> ProposalResult:
     gens = as_generators(llm, timeout_s=profile.config.llm_timeout_s)
     gens.append(DeterministicGenerator(lambda _r: fallback))
@@ -374,7 +373,7 @@ def deterministic_distill(gap: Gap, thread: list[dict]) -> dict:
     return {"nodes": nodes, "edges": edges}
 
 
-def distill_interview(profile: "Profile", session_id: str, gap: Gap, thread: list[dict],
+def distill_interview(profile: ProfileRecords, session_id: str, gap: Gap, thread: list[dict],
                       llm: Any) -> ProposalResult:
     convo = "\n".join(f"{t['speaker']}: {t['content']}" for t in thread)
     req = GenerationRequest(purpose="distill", system=DISTILL_SYSTEM, max_tokens=900,
@@ -386,9 +385,9 @@ def distill_interview(profile: "Profile", session_id: str, gap: Gap, thread: lis
                              {"session": session_id, "gap": gap.description}, llm)
 
 
-def distill_answer_session(profile: "Profile", session_id: str, llm: Any = None) -> ProposalResult:
+def distill_answer_session(profile: ProfileRecords, session_id: str, llm: Any = None) -> ProposalResult:
     """An expired answer session deep enough becomes pending observations of what agents asked."""
-    turns = profile._session_turns(session_id)
+    turns = profile.session_turns(session_id)
     qs = [t["content"] for t in turns if t["speaker"] == "question"]
     used: dict[str, int] = {}
     for t in turns:
@@ -404,7 +403,7 @@ def distill_answer_session(profile: "Profile", session_id: str, llm: Any = None)
                                         f"({len(qs)} questions), e.g. {qs[0][:200]!r}",
                                  "node_type": "observation", "confidence": 0.5}], "edges": []}
     top = [n for n in sorted(used, key=lambda n: (-used[n], n))
-           if (x := profile._node_or_none(n)) is not None and x.status == "active"][:1]
+           if (x := profile.find_node(n)) is not None and x.status == "active"][:1]
     if top:
         fallback["edges"].append({"source": "#0", "target": top[0], "relation_type": "exemplifies",
                                   "weight": 0.5, "context": "the stance these questions leaned on"})
@@ -414,6 +413,26 @@ def distill_answer_session(profile: "Profile", session_id: str, llm: Any = None)
                             expected_keys=("nodes", "edges"))
     return propose_via_chain(profile, req, fallback, f"kkanbu_answer_session:{session_id}",
                              {"session": session_id}, llm)
+
+
+def expire_answer_sessions(profile: ProfileRecords, llm: Any = None) -> list[str]:
+    """Expire answer sessions idle longer than ``session_ttl_s``; those with at least
+    ``distill_min_turns`` exchanges are distilled into pending proposals (not on snapshots).
+    Returns the ids of the distilled sessions."""
+    now = _dt.datetime.fromisoformat(profile.store.clock())
+    out = []
+    for sess in profile.sessions(status="open"):
+        if sess.kind != "answer":
+            continue
+        idle = (now - _dt.datetime.fromisoformat(sess.last_at)).total_seconds()
+        if idle < profile.config.session_ttl_s:
+            continue
+        distilled = not profile.frozen and sess.turns >= profile.config.distill_min_turns
+        if distilled:
+            distill_answer_session(profile, sess.id, llm)
+            out.append(sess.id)
+        profile.close_session(sess.id, "distilled" if distilled else "expired")
+    return out
 
 
 __all__ = ["gatekeeper", "find_gaps", "curious_start", "curious_reply", "Node"]

@@ -7,7 +7,7 @@ nodes the profile already holds (stem Jaccard ≥ 0.6)."""
 from __future__ import annotations
 
 import re
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from . import validate as V
 from .curious import DISTILL_SYSTEM, propose_via_chain
@@ -15,9 +15,7 @@ from .errors import InvalidQuestionError
 from .llm import GenerationRequest
 from .models import ProposalResult
 from .text import jaccard, sentences, stems
-
-if TYPE_CHECKING:
-    from .profile import Profile
+from .records import ProfileRecords
 
 STANCE = re.compile(r"\b(i believe|i think|i care|i value|i prefer|i distrust|i trust|we should|"
                     r"should|must|never|always|matters?|worth|only if|real result|i want|"
@@ -27,7 +25,7 @@ VALUE = re.compile(r"\b(i care|i value|matters?|what counts|real|the point is|i 
 PREFERENCE = re.compile(r"\b(i prefer|i'd rather|i like)\b", re.I)
 
 
-def deterministic_extract(profile: "Profile", document: str, max_nodes: int) -> tuple[dict, list[str]]:
+def deterministic_extract(profile: ProfileRecords, document: str, max_nodes: int) -> tuple[dict, list[str]]:
     existing = [stems(f"{n.content}") for n in profile.nodes(status=None)
                 if n.status in ("active", "pending")]
     lines = [ln for ln in document.splitlines() if not ln.lstrip().startswith(("```", "|"))]
@@ -56,9 +54,9 @@ def deterministic_extract(profile: "Profile", document: str, max_nodes: int) -> 
     return {"nodes": nodes, "edges": []}, skipped
 
 
-def ingest(profile: "Profile", document: str, title: str = "", llm: Any = None,
+def ingest(profile: ProfileRecords, document: str, title: str = "", llm: Any = None,
            max_nodes: int = 12) -> ProposalResult:
-    profile._require_writable("ingest")
+    profile.require_writable("ingest")
     document = V.question(document, "document", V.MAX_DOCUMENT_BYTES)
     title = V.text(title or "untitled", "title", 200)
     if not isinstance(max_nodes, int) or not 1 <= max_nodes <= 50:

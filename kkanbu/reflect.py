@@ -9,16 +9,13 @@
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 
 from .models import ReflectResult, Tension
 from .text import jaccard, negated, stems
-
-if TYPE_CHECKING:
-    from .profile import Profile
+from .records import ProfileRecords
 
 
-def reflect(profile: "Profile") -> ReflectResult:
+def reflect(profile: ProfileRecords) -> ReflectResult:
     g = profile.graph()
     nodes = {n.id: n for n in profile.nodes(status="active")}
     out: list[Tension] = []

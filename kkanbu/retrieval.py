@@ -17,14 +17,11 @@ related term). With no direct match it is 0.
 
 from __future__ import annotations
 
-from typing import TYPE_CHECKING
 
-from .graph import graph_for, neighbours
+from .graph import neighbours
 from .models import IDENTITY_ORDER, ContextBundle, ContextEdge, ContextNode
 from .text import RELATED, expand, matches, query_terms, stem, stems
-
-if TYPE_CHECKING:
-    from .profile import Profile
+from .records import ProfileRecords
 
 _BM25 = ("SELECT n.id, bm25(nodes_fts, 1.0, 0.6) AS r FROM nodes_fts JOIN nodes n ON n.rid = "
          "nodes_fts.rowid WHERE nodes_fts MATCH ? AND n.profile = ? AND n.status = 'active' "
@@ -44,7 +41,7 @@ def _fts_query(terms: list[str]) -> str:
     return " OR ".join(f'"{t}"' for t in terms)
 
 
-def _search(profile: "Profile", terms: list[str], limit: int) -> dict[str, float]:
+def _search(profile: ProfileRecords, terms: list[str], limit: int) -> dict[str, float]:
     if not terms:
         return {}
     rows = profile.store.q(_BM25, (_fts_query(terms), profile.name, limit))
@@ -54,12 +51,12 @@ def _search(profile: "Profile", terms: list[str], limit: int) -> dict[str, float
     return {nid: (-r) / best for nid, r in rows}
 
 
-def _doc_freq(profile: "Profile", term: str) -> int:
+def _doc_freq(profile: ProfileRecords, term: str) -> int:
     return profile.store.q("SELECT count(*) FROM nodes_fts WHERE nodes_fts MATCH ?",
                            (f'"{term}"',))[0][0]
 
 
-def budget_terms(profile: "Profile", terms: list[str], expanded: list[str]) -> tuple[list[str], list[str]]:
+def budget_terms(profile: ProfileRecords, terms: list[str], expanded: list[str]) -> tuple[list[str], list[str]]:
     """Bound the BM25 work (it grows with matched rows × query terms): terms absent from the index
     are dropped; at most ``max_query_terms`` original terms are kept (rarest first); expansion terms
     are taken in table order (closest relatives first) while their summed document frequency stays
@@ -78,7 +75,7 @@ def budget_terms(profile: "Profile", terms: list[str], expanded: list[str]) -> t
     return orig, extra
 
 
-def search_seeds(profile: "Profile", terms: list[str], expanded: list[str]) -> dict[str, float]:
+def search_seeds(profile: ProfileRecords, terms: list[str], expanded: list[str]) -> dict[str, float]:
     cfg = profile.config
     terms, expanded = budget_terms(profile, terms, expanded)
     base = _search(profile, terms, cfg.seeds * 4)
@@ -109,12 +106,12 @@ def bfs(g, seeds: dict[str, float], depth: int, decay: float, cap: int) -> dict[
     return best
 
 
-def retrieve(profile: "Profile", question: str) -> ContextBundle:
+def retrieve(profile: ProfileRecords, question: str) -> ContextBundle:
     cfg = profile.config
     terms = query_terms(question)
     expanded = expand(terms)
     seeds = search_seeds(profile, terms, expanded)
-    g = graph_for(profile.store, profile.name).fresh()
+    g = profile.graph()
     reached = bfs(g, seeds, cfg.depth, cfg.decay, cfg.max_neighbours_per_node)
     direct = [n for n in sorted(seeds, key=lambda n: (-seeds[n], n)) if n in g]
     rest = sorted((n for n in reached if n not in seeds), key=lambda n: (-reached[n][0], n))

@@ -23,7 +23,10 @@ import sqlite_utils
 from . import validate as V
 from .errors import (KkanbuError, ProfileExistsError, SnapshotIntegrityError, UnknownProfileError,
                      UnknownSnapshotError)
-from .models import Edge, ImportResult, Node, ProfileInfo, SnapshotInfo
+from .models import ImportResult, ProfileInfo, SnapshotInfo
+from .profile import Profile
+from .tables import EDGE_COLS, NODE_COLS, canonical_json, row_to_edge, row_to_node
+from .validate import check_import_rows
 
 EXPORT_FORMAT = "kkanbu-profile"
 EXPORT_VERSION = 1
@@ -32,10 +35,6 @@ SNAPSHOT_PREFIX = "snapshot:"
 
 def utc_now() -> str:
     return _dt.datetime.now(_dt.timezone.utc).isoformat(timespec="microseconds")
-
-
-def canonical_json(obj: Any) -> str:
-    return json.dumps(obj, sort_keys=True, separators=(",", ":"), ensure_ascii=False)
 
 
 # --- migrations (named, append-only) ------------------------------------------------------------
@@ -103,23 +102,6 @@ def _m001_schema(db: sqlite_utils.Database) -> None:
 MIGRATIONS: tuple[tuple[str, Callable[[sqlite_utils.Database], None]], ...] = (
     ("001_schema", _m001_schema),
 )
-
-
-# --- row conversion -----------------------------------------------------------------------------
-NODE_COLS = ("id", "profile", "node_type", "content", "why", "source", "confidence", "metadata",
-             "status", "created_at", "updated_at")
-EDGE_COLS = ("id", "profile", "source_id", "target_id", "relation_type", "weight", "context",
-             "status", "created_at")
-
-
-def row_to_node(row: sqlite3.Row | tuple) -> Node:
-    d = dict(zip(NODE_COLS, row))
-    d["metadata"] = json.loads(d["metadata"] or "{}")
-    return Node(**d)
-
-
-def row_to_edge(row: sqlite3.Row | tuple) -> Edge:
-    return Edge(**dict(zip(EDGE_COLS, row)))
 
 
 class KkanbuStore:
@@ -200,8 +182,6 @@ class KkanbuStore:
     # --- profiles ------------------------------------------------------------------------------
     def of_who(self, name: str, *, create: bool = True) -> "Any":
         """Select the profile ``name``, creating it when ``create`` (``kkanbu_of_who``)."""
-        from .profile import Profile
-
         V.profile_name(name) if not name.startswith(SNAPSHOT_PREFIX) else None
         created = False
         if not self._profile_row(name):
@@ -316,8 +296,6 @@ class KkanbuStore:
                             edge_count=len(data["edges"]))
 
     def _load_rows(self, profile: str, data: dict) -> None:
-        from .profile import check_import_rows
-
         check_import_rows(data)
         self.conn.executemany(
             f"INSERT INTO nodes (profile, {', '.join(NODE_COLS[:1] + NODE_COLS[2:])}) "
@@ -400,8 +378,6 @@ class KkanbuStore:
     def open_snapshot(self, ref: str | Path) -> "Any":
         """A read-only ``Profile`` answering from a snapshot (a hash / prefix, or an exported JSON
         file, which is imported first). Every learning call on it raises ``FrozenProfileError``."""
-        from .profile import Profile
-
         if isinstance(ref, Path) or (isinstance(ref, str) and (ref.endswith(".json") or "/" in ref)):
             ref = self.import_(Path(ref)).snapshot_hash
         h = self._resolve_snapshot(ref)

@@ -6,7 +6,8 @@ import math
 import re
 from typing import Any
 
-from .errors import InvalidConfidenceError, InvalidInputError, InvalidQuestionError, InvalidTypeError
+from .errors import (CrossProfileEdgeError, InvalidConfidenceError, InvalidInputError, InvalidQuestionError,
+                     InvalidTypeError)
 from .models import NodeType, RelationType
 
 #: a question to ``answer`` may be at most this many UTF-8 bytes
@@ -96,3 +97,24 @@ def metadata(value: Any) -> dict:
     if not isinstance(value, dict):
         raise InvalidInputError(f"metadata must be a JSON object, got {value!r:.80}")
     return value
+
+
+def check_import_rows(data: dict) -> None:
+    """Validate the node and edge rows of an export before they are inserted."""
+    ids = set()
+    for n in data.get("nodes", []):
+        node_id(n["id"])
+        node_type(n["node_type"])
+        unit(n["confidence"])
+        if n["status"] not in ("active", "pending", "superseded", "retracted", "rejected"):
+            raise InvalidInputError(f"node {n['id']!r} has status {n['status']!r}; not a kkanbu status")
+        ids.add(n["id"])
+    for e in data.get("edges", []):
+        relation_type(e["relation_type"])
+        unit(e["weight"], "weight")
+        for end in (e["source_id"], e["target_id"]):
+            if end not in ids:
+                raise CrossProfileEdgeError(
+                    f"edge {e['id']!r} points at {end!r}, which is not a node of this export; "
+                    "edges may only join nodes of one profile")
+

@@ -178,3 +178,19 @@ def test_store_file_reopens_and_other_connection_sees_writes(tmp_path):
     assert sorted(p1.graph().nodes) == ["n1", "n2"]  # rebuilt from the revision bump
     assert s1.q("PRAGMA journal_mode")[0][0] == "wal"
     s1.close(), s2.close()
+
+
+def test_a_dropped_store_is_freed_with_its_cached_graphs(tmp_path):
+    """The in-process graph cache must not keep a store (and its SQLite connection) alive: a server
+    that opens and drops stores would otherwise leak one connection per store."""
+    import gc
+    import weakref
+
+    s = KkanbuStore(tmp_path / "kkanbu.db")
+    s.of_who("ada").learn("First.")
+    assert sorted(s.profile("ada").graph().nodes) == ["n1"]  # the graph is cached now
+    ref = weakref.ref(s)
+    s.close()
+    del s
+    gc.collect()
+    assert ref() is None
