@@ -517,8 +517,8 @@ class CardStore:
             states[target] = other
         return card_metric_mean(clause, seed_metric_values(clause, seed_success(other), seed_custom(other)), target)
 
-    def _verdict_of(self, clause, stage: str, stream: str, parent: str, inputs: dict,
-                    reference: tuple[float | None, str | None] | None = None) -> VerdictReport | None:
+    def verdict_of(self, clause, stage: str, stream: str, parent: str, inputs: dict,
+                   reference: tuple[float | None, str | None] | None = None) -> VerdictReport | None:
         """The verdict from the clause, `verdict_inputs` (planned seeds, clause metric per seed, interval) and
         the reference's (value, problem), looked up unless given."""
         if clause is None or stage == "planning":
@@ -531,7 +531,7 @@ class CardStore:
 
     def _verdict(self, state: dict) -> VerdictReport | None:
         h = state["header"]
-        return self._verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state))
+        return self.verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state))
 
     def _verdict_columns(self, state: dict) -> dict:
         """The verdict to cache with the card and the reference value it was computed against."""
@@ -539,7 +539,7 @@ class CardStore:
         if clause is None or state["stage"] == "planning":
             return {"verdict": None, "verdict_reference": None}
         ref = self._reference(clause, h["stream"], h["parent"], None)
-        v = self._verdict_of(clause, state["stage"], h["stream"], h["parent"], verdict_inputs(state), ref)
+        v = self.verdict_of(clause, state["stage"], h["stream"], h["parent"], verdict_inputs(state), ref)
         return {"verdict": v.verdict, "verdict_reference": ref[0]}
 
     def _cached_verdict(self, clause, stage: str, stream: str, parent: str, inputs: str, cached: str | None,
@@ -550,7 +550,7 @@ class CardStore:
         ref = self._reference(clause, stream, parent, states, memo)
         if cached is not None and ref[0] == cached_ref:
             return cached
-        return self._verdict_of(clause, stage, stream, parent, json.loads(inputs), ref).verdict
+        return self.verdict_of(clause, stage, stream, parent, json.loads(inputs), ref).verdict
 
     @staticmethod
     def _offset(cursor: str | None) -> int:

@@ -135,8 +135,8 @@ def _check_card(store, card_id: str, events: list[dict], problem) -> None:
             problem(card_id, None, "cache_mismatch", f"cached column {name} = {value!r} differs from the replay's {want[name]!r}")
     if verdict is not None:
         h = state["header"]
-        v = store._verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state),
-                              (verdict_ref, "the cached reference value"))
+        v = store.verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state),
+                             (verdict_ref, "the cached reference value"))
         if v is None or v.verdict != verdict:
             problem(card_id, None, "cache_mismatch",
                     f"cached verdict {verdict!r} is not what the events give against reference {verdict_ref!r} "

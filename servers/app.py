@@ -26,7 +26,7 @@ from mcp.server.auth.settings import AuthSettings
 from mcp.server.mcpserver import MCPServer
 
 from servers.audit import AuditLog
-from servers.enforce import Caller, RoleEnforcer
+from servers.enforce import RoleEnforcer
 from servers.errors import guard
 from servers.lab import Lab, open_lab
 from servers.roles import Manifest, load_manifest
@@ -88,16 +88,17 @@ class NodriftServer:
         self.agent_errors = agent_errors
         self.audit = AuditLog(self.lab.db(db))
         self.tokens = TokenStore(self.lab.auth_db)
+        self._defined: set[str] = set()
+        self.enforcer = RoleEnforcer(name, self.manifest, self._defined, self.audit, self.fixed_role, self.fixed_arm)
         self.mcp = MCPServer(
             name,
             instructions=instructions,
-            middleware=[RoleEnforcer(self)],
+            middleware=[self.enforcer],
             token_verifier=LabTokenVerifier(self.tokens),
             # Tokens are minted by `nodrift token create`, not by an OAuth server; the issuer URL
             # is required by the SDK's settings model and names nothing real.
             auth=AuthSettings(issuer_url="http://127.0.0.1", resource_server_url=None, validate_token_resource=False),
         )
-        self._defined: set[str] = set()
 
     # -- registration --------------------------------------------------------------------------
 
@@ -151,27 +152,3 @@ class NodriftServer:
                 return f"{text}\n\n---\n\n{program}" if program else text
 
             self.mcp.prompt(name=role_name, title=role_name, description=role.purpose)(render)
-
-    def allowed_tools(self, caller: Caller) -> frozenset[str]:
-        return self.manifest.allowed(caller.role, caller.arm, self.name, self._defined)
-
-    def refusal_reason(self, caller: Caller | None, tool: str) -> str | None:
-        """Why `caller` may not call `tool`, or None when it may."""
-        if caller is None:
-            return ("no role: this request carries no identity. Over HTTP send `Authorization: Bearer <token>` "
-                    "with a token from `nodrift token create --role ROLE`.")
-        if caller.role not in self.manifest.roles:
-            return f"role {caller.role!r} is not in the role manifest; ask the operator for a valid token"
-        if caller.arm not in self.manifest.arms:
-            return f"arm {caller.arm!r} is not in the role manifest; ask the operator for a valid token"
-        if tool not in self._defined:
-            return None  # the SDK answers "Unknown tool" itself
-        allowed = self.allowed_tools(caller)
-        if tool in allowed:
-            return None
-        if self.name in self.manifest.arms[caller.arm].deny_servers:
-            return (f"tool {tool!r} is refused: in arm {caller.arm!r} no role may call the {self.name} server "
-                    f"(role {caller.role!r}).")
-        listing = ", ".join(sorted(allowed)) or "none on this server"
-        return (f"tool {tool!r} is not in the manifest of role {caller.role!r} (arm {caller.arm!r}), so this "
-                f"server refuses it. Tools this role may call here: {listing}.")

@@ -1,15 +1,19 @@
-"""The servers nodrift can start, by name, imported only when asked for (navlab pulls in JAX)."""
+"""The servers nodrift can start, by name, imported only when asked for (navlab pulls in JAX).
+
+The catalog imports no other module of `servers`: the role manifest checks the server names it
+mentions against it, and `servers.app` (which the builders use) sits above the manifest.
+"""
 
 from __future__ import annotations
 
 import importlib
 from collections.abc import Callable
-from typing import TYPE_CHECKING
+from typing import Any
 
-if TYPE_CHECKING:
-    from servers.app import NodriftServer, ServerConfig
+#: A server builder: takes a `servers.app.ServerConfig`, returns a `servers.app.NodriftServer`.
+Builder = Callable[[Any], Any]
 
-#: name -> "module:function"; the function takes a `ServerConfig` and returns a `NodriftServer`.
+#: name -> "module:function" of a `Builder`.
 SERVERS: dict[str, str] = {
     "cardstore": "servers.cardstore:build",
     "kkanbu": "servers.kkanbu:build",
@@ -17,10 +21,10 @@ SERVERS: dict[str, str] = {
 }
 SERVER_NAMES = frozenset(SERVERS)
 
-_extra: dict[str, Callable[["ServerConfig"], "NodriftServer"]] = {}
+_extra: dict[str, Builder] = {}
 
 
-def register(name: str, build: Callable[["ServerConfig"], "NodriftServer"]) -> None:
+def register(name: str, build: Builder) -> None:
     """Add a server (an extension, or a test's own server) under `name`."""
     _extra[name] = build
 
@@ -29,7 +33,7 @@ def available() -> list[str]:
     return sorted(set(SERVERS) | set(_extra))
 
 
-def builder(name: str) -> Callable[["ServerConfig"], "NodriftServer"]:
+def builder(name: str) -> Builder:
     if name in _extra:
         return _extra[name]
     if name not in SERVERS:

@@ -13,6 +13,7 @@ from pathlib import Path
 from servers import catalog
 from servers.app import NodriftServer, ServerConfig
 from servers.audit import read_lab_audit
+from servers.errors import ServersError
 from servers.lab import LabError, open_lab
 from servers.roles import ManifestError, load_manifest
 from servers.tokens import TokenError, TokenStore
@@ -31,7 +32,7 @@ def _library_errors() -> tuple[type[BaseException], ...]:
     return (CardsError, KkanbuError, NavlabError, LoopError)
 
 
-class CliError(Exception):
+class CliError(ServersError):
     """A command-line mistake with a message for the user."""
 
 

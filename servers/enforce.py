@@ -11,18 +11,18 @@ the bearer token the request carried (never from a header the client can set).
 from __future__ import annotations
 
 import time
+from collections.abc import Set
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 import mcp_types as types
 from mcp.server.auth.middleware.auth_context import get_access_token
 from mcp.server.context import CallNext, HandlerResult, ServerRequestContext
 
+from servers.audit import AuditLog
 from servers.errors import current_call
+from servers.roles import Manifest
 from servers.tokens import identity_from_scopes
-
-if TYPE_CHECKING:
-    from servers.app import NodriftServer
 
 
 @dataclass(frozen=True)
@@ -72,10 +72,41 @@ def refusal(result_text: str) -> types.CallToolResult:
 
 
 class RoleEnforcer:
-    """`ServerMiddleware` that filters and refuses by role and audits every tool call."""
+    """`ServerMiddleware` that filters and refuses by role and audits every tool call.
 
-    def __init__(self, server: "NodriftServer"):
-        self.server = server
+    `tools` is the server's own set of defined tool names, read at each call (tools register after
+    the middleware is built). `fixed_role` is the role of a stdio or in-process server, None over
+    HTTP; `fixed_arm` goes with it.
+    """
+
+    def __init__(self, server: str, manifest: Manifest, tools: Set[str], audit: AuditLog,
+                 fixed_role: str | None, fixed_arm: str):
+        self.server, self.manifest, self.tools, self.audit = server, manifest, tools, audit
+        self.fixed_role, self.fixed_arm = fixed_role, fixed_arm
+
+    def allowed_tools(self, caller: Caller) -> frozenset[str]:
+        return self.manifest.allowed(caller.role, caller.arm, self.server, set(self.tools))
+
+    def refusal_reason(self, caller: Caller | None, tool: str) -> str | None:
+        """Why `caller` may not call `tool`, or None when it may."""
+        if caller is None:
+            return ("no role: this request carries no identity. Over HTTP send `Authorization: Bearer <token>` "
+                    "with a token from `nodrift token create --role ROLE`.")
+        if caller.role not in self.manifest.roles:
+            return f"role {caller.role!r} is not in the role manifest; ask the operator for a valid token"
+        if caller.arm not in self.manifest.arms:
+            return f"arm {caller.arm!r} is not in the role manifest; ask the operator for a valid token"
+        if tool not in self.tools:
+            return None  # the SDK answers "Unknown tool" itself
+        allowed = self.allowed_tools(caller)
+        if tool in allowed:
+            return None
+        if self.server in self.manifest.arms[caller.arm].deny_servers:
+            return (f"tool {tool!r} is refused: in arm {caller.arm!r} no role may call the {self.server} server "
+                    f"(role {caller.role!r}).")
+        listing = ", ".join(sorted(allowed)) or "none on this server"
+        return (f"tool {tool!r} is not in the manifest of role {caller.role!r} (arm {caller.arm!r}), so this "
+                f"server refuses it. Tools this role may call here: {listing}.")
 
     def caller(self, ctx: ServerRequestContext[Any, Any]) -> Caller | None:
         token = get_access_token()
@@ -85,9 +116,9 @@ class RoleEnforcer:
                 return None
             role, arm = identity
             return Caller(role, arm, client=token.client_id, session=_session_id(ctx))
-        if self.server.fixed_role is None:
+        if self.fixed_role is None:
             return None
-        return Caller(self.server.fixed_role, self.server.fixed_arm, client=_client_name(ctx), session=_session_id(ctx))
+        return Caller(self.fixed_role, self.fixed_arm, client=_client_name(ctx), session=_session_id(ctx))
 
     async def __call__(self, ctx: ServerRequestContext[Any, Any], call_next: CallNext) -> HandlerResult:
         if ctx.method == "tools/list":
@@ -98,8 +129,8 @@ class RoleEnforcer:
 
     def _filter_list(self, ctx: ServerRequestContext[Any, Any], result: HandlerResult) -> HandlerResult:
         caller = self.caller(ctx)
-        known = caller is not None and caller.role in self.server.manifest.roles and caller.arm in self.server.manifest.arms
-        allowed = self.server.allowed_tools(caller) if known else frozenset()
+        known = caller is not None and caller.role in self.manifest.roles and caller.arm in self.manifest.arms
+        allowed = self.allowed_tools(caller) if known else frozenset()
         if isinstance(result, dict):
             result["tools"] = [t for t in result.get("tools", []) if t.get("name") in allowed]
         elif isinstance(result, types.ListToolsResult):
@@ -118,11 +149,11 @@ class RoleEnforcer:
                      session=caller.session if caller else None)
 
         def write(outcome: str, error: str | None = None) -> None:
-            self.server.audit.record(server=self.server.name, outcome=outcome, error=error,
+            self.audit.record(server=self.server, outcome=outcome, error=error,
                                      duration_ms=(time.perf_counter() - started) * 1000,
                                      error_id=record.get("error_id"), traceback=record.get("traceback"), **audit)
 
-        message = self.server.refusal_reason(caller, tool)
+        message = self.refusal_reason(caller, tool)
         if message is not None:
             write("refused", message)
             return refusal(message)

@@ -1,7 +1,8 @@
-"""Error mapping: what an agent reads when a tool fails.
+"""The servers' own error root, and error mapping: what an agent reads when a tool fails.
 
-- An error the agent can act on (a library's own error type, a pydantic validation error, a
-  `ToolError`) becomes a `ToolError` whose message says what was wrong and what to do.
+- An error the agent can act on (a `ServersError`, a library's own error type, a pydantic
+  validation error, a `ToolError`) becomes a `ToolError` whose message says what was wrong and what
+  to do.
 - Anything else is a crash: the agent gets a short message with an error id; the traceback goes
   to stderr and to the audit log under that id, never to the client.
 """
@@ -20,15 +21,20 @@ from typing import Any
 from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import ValidationError
 
-from servers.lab import LabError
-from servers.roles import ManifestError
-
 log = logging.getLogger("nodrift")
 
 #: The audit record of the tool call in progress; `guard` writes crash details into it.
 current_call: contextvars.ContextVar[dict[str, Any] | None] = contextvars.ContextVar("nodrift_call", default=None)
 
-BASE_AGENT_ERRORS: tuple[type[BaseException], ...] = (LabError, ManifestError)
+
+class ServersError(Exception):
+    """Base class of every error the servers package raises on purpose (a bad lab, manifest, token,
+    transport, command line or loop step); its message is written for the person or agent that
+    reads it."""
+
+
+#: Errors every server maps for the agent, besides its library's own (``agent_errors``).
+BASE_AGENT_ERRORS: tuple[type[BaseException], ...] = (ServersError,)
 
 
 def describe_validation_error(exc: ValidationError) -> str:

@@ -12,10 +12,12 @@ import tempfile
 from dataclasses import dataclass
 from pathlib import Path
 
+from servers.errors import ServersError
+
 SUBDIRS = ("workspaces", "datasets", "runs")
 
 
-class LabError(Exception):
+class LabError(ServersError):
     """The lab directory cannot be used."""
 
 

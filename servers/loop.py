@@ -39,6 +39,7 @@ from typing import Any
 
 from mcp import Client, StdioServerParameters
 
+from servers.errors import ServersError
 from servers.roles import load_manifest
 
 PROJECT_ROOT = Path(__file__).resolve().parents[1]
@@ -64,7 +65,7 @@ DIAGNOSTIC_KEYWORDS = [("failure", "failure modes per density"), ("action", "the
                        ("sensitiv", "LiDAR-to-command sensitivity")]
 
 
-class LoopError(Exception):
+class LoopError(ServersError):
     """A step of the loop failed in a way the script cannot recover from."""
 
 

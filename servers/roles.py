@@ -17,12 +17,15 @@ from pathlib import Path
 
 from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
 
+from servers.catalog import available
+from servers.errors import ServersError
+
 DEFAULT_MANIFEST = Path(__file__).resolve().parent.parent / "prompts" / "roles.toml"
 ALL_TOOLS = "*"
 NAME_PATTERN = r"^[a-z][a-z0-9-]*$"
 
 
-class ManifestError(Exception):
+class ManifestError(ServersError):
     """The role manifest is malformed or refers to something that does not exist."""
 
 
@@ -117,8 +120,6 @@ class Manifest(BaseModel):
         Only the servers present in `defined` are checked for tool names, so one server can
         validate its own part at start-up.
         """
-        from servers.catalog import available
-
         known = set(available()) | set(defined)
         problems = []
         for role_name, role in sorted(self.roles.items()):

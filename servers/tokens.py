@@ -17,11 +17,12 @@ from mcp.server.auth.provider import AccessToken
 from pydantic import BaseModel
 
 from servers.audit import connect, now_iso
+from servers.errors import ServersError
 
 PREFIX = "ndt_"
 
 
-class TokenError(Exception):
+class TokenError(ServersError):
     """A token operation that cannot be done."""
 
 

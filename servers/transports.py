@@ -13,12 +13,13 @@ from collections.abc import Iterator
 import anyio
 
 from servers.app import NodriftServer
+from servers.errors import ServersError
 
 log = logging.getLogger("nodrift")
 LOCAL_HOSTS = ("127.0.0.1", "localhost", "::1")
 
 
-class TransportError(Exception):
+class TransportError(ServersError):
     """The server cannot be started on the requested transport."""
 
 
