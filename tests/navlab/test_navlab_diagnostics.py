@@ -11,11 +11,11 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab import components, pipeline
-from navlab import diagnostics as D
-from navlab.env import make_env
-from navlab.evaluation import EvalConfig, evaluation_set, rollout
-from navlab.jobs import JobQueue
+from navlab.lab import components, trainers
+from navlab.lab import diagnostics as D
+from navlab.sim.env import make_env
+from navlab.sim.evaluation import EvalConfig, evaluation_set, rollout
+from navlab.lab.jobs import JobQueue
 from tests.navlab.diag_support import registry  # noqa: F401  (a fixture)
 from tests.navlab.diag_support import finished_train_job, run_in_process, tiny_config, tiny_params
 
@@ -25,7 +25,7 @@ STEPS = 250  # one recorder chunk: episodes still running at the end report "run
 @pytest.fixture(scope="module")
 def tiny():
     exp = tiny_config()
-    return exp, pipeline.make_policy(exp, pipeline.trainer_config(exp)), tiny_params(exp)
+    return exp, trainers.make_policy(exp, trainers.trainer_config(exp)), tiny_params(exp)
 
 
 def subject(policy_fn, params, exp, tmp_path):
