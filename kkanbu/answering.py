@@ -1,4 +1,4 @@
-"""``kkanbu_answer``: the five steps (ARCHITECTURE.md §2, paper appendix A.4).
+"""``kkanbu_answer``: the five steps (docs/architecture.md §6; the paper's appendix A.4).
 
 1–2. ``retrieve`` (retrieval.py). 3. Generation of ``{answer, llm_confidence,
 uncertainty_reasoning}`` through the chain: the caller's LLM (MCP sampling), the configured
@@ -11,18 +11,17 @@ from __future__ import annotations
 
 import datetime as _dt
 from dataclasses import dataclass
-from typing import TYPE_CHECKING, Any
+from typing import Any
 
 from sqlstore import canonical_json
 
 from . import validate as V
+from .curious import expire_answer_sessions
 from .llm import (DeterministicGenerator, GenerationRequest, arun_chain, as_generators,
                   extract_json, run_chain, text_value, unit_value)
 from .models import AnswerResult, ContextBundle, ContextNode
+from .records import ProfileRecords
 from .retrieval import FORMAT, retrieve, term_hits
-
-if TYPE_CHECKING:
-    from .profile import Profile
 
 HISTORY_TURNS = 6  #: previous exchanges of the session sent as chat history
 
@@ -46,7 +45,7 @@ def parse_answer(text: str) -> dict:
             "uncertainty_reasoning": text_value(obj, "uncertainty_reasoning", required=False)}
 
 
-def prepare(profile: "Profile", question: str, session_id: str | None, dry: bool = False) -> Plan:
+def prepare(profile: ProfileRecords, question: str, session_id: str | None, dry: bool = False) -> Plan:
     question = V.question(question)
     history: list[dict] = []
     note = ""
@@ -59,7 +58,7 @@ def prepare(profile: "Profile", question: str, session_id: str | None, dry: bool
                     "continued in a new session")
             session_id = None
     if session_id is not None:
-        turns = profile._session_turns(session_id)
+        turns = profile.session_turns(session_id)
         for t in turns[-2 * HISTORY_TURNS:]:
             history.append({"role": "user" if t["speaker"] == "question" else "assistant",
                             "content": t["content"]})
@@ -128,12 +127,12 @@ def _lower_first(s: str) -> str:
         else s[:1].lower() + s[1:]
 
 
-def _chain(profile: "Profile", plan: Plan, llm: Any) -> list:
+def _chain(profile: ProfileRecords, plan: Plan, llm: Any) -> list:
     gens = as_generators(llm, timeout_s=profile.config.llm_timeout_s)
     return gens + [DeterministicGenerator(lambda _req: grounded_answer(plan.bundle))]
 
 
-def finalize(profile: "Profile", plan: Plan, outcome, role: str, stream: str,
+def finalize(profile: ProfileRecords, plan: Plan, outcome, role: str, stream: str,
              distilled: list[str]) -> AnswerResult:
     cfg = profile.config
     v = outcome.value
@@ -152,7 +151,7 @@ def finalize(profile: "Profile", plan: Plan, outcome, role: str, stream: str,
         sid = plan.session_id
         if sid is None:
             sid = profile.start_session("answer", role=role, stream=stream).id
-        profile._append_turns(sid, [("question", plan.question, {}),
+        profile.append_turns(sid, [("question", plan.question, {}),
                                     ("answer", v["answer"], {"confidence": conf,
                                                              "node_ids": node_ids})])
         cur = s.conn.execute(
@@ -173,18 +172,18 @@ def finalize(profile: "Profile", plan: Plan, outcome, role: str, stream: str,
         session_note=plan.note)
 
 
-def answer(profile: "Profile", question: str, session_id: str | None, *, role: str = "",
+def answer(profile: ProfileRecords, question: str, session_id: str | None, *, role: str = "",
            stream: str = "", llm: Any = None) -> AnswerResult:
     plan = prepare(profile, question, session_id)
-    distilled = profile.expire_sessions()
+    distilled = expire_answer_sessions(profile)
     outcome = run_chain(_chain(profile, plan, llm), plan.request, parse_answer)
     return finalize(profile, plan, outcome, role, stream, distilled)
 
 
-async def answer_async(profile: "Profile", question: str, session_id: str | None, *,
+async def answer_async(profile: ProfileRecords, question: str, session_id: str | None, *,
                        role: str = "", stream: str = "", llm: Any = None) -> AnswerResult:
     plan = prepare(profile, question, session_id)
-    distilled = profile.expire_sessions()
+    distilled = expire_answer_sessions(profile)
     outcome = await arun_chain(_chain(profile, plan, llm), plan.request, parse_answer)
     return finalize(profile, plan, outcome, role, stream, distilled)
 

@@ -23,7 +23,10 @@ from sqlstore import canonical_json
 from . import validate as V
 from .errors import (KkanbuError, ProfileExistsError, SnapshotIntegrityError, UnknownProfileError,
                      UnknownSnapshotError)
-from .models import Edge, ImportResult, Node, ProfileInfo, SnapshotInfo
+from .models import ImportResult, ProfileInfo, SnapshotInfo
+from .profile import Profile
+from .tables import EDGE_COLS, NODE_COLS, row_to_edge, row_to_node
+from .validate import check_import_rows
 
 EXPORT_FORMAT = "kkanbu-profile"
 EXPORT_VERSION = 1
@@ -101,23 +104,6 @@ SCHEMA = sqlstore.Migrations("kkanbu", sqlstore.Migration("001_schema", _m001_ta
 """kkanbu's named migrations, in order (never edit one that shipped; add the next)."""
 
 
-# --- row conversion -----------------------------------------------------------------------------
-NODE_COLS = ("id", "profile", "node_type", "content", "why", "source", "confidence", "metadata",
-             "status", "created_at", "updated_at")
-EDGE_COLS = ("id", "profile", "source_id", "target_id", "relation_type", "weight", "context",
-             "status", "created_at")
-
-
-def row_to_node(row: sqlite3.Row | tuple) -> Node:
-    d = dict(zip(NODE_COLS, row))
-    d["metadata"] = json.loads(d["metadata"] or "{}")
-    return Node(**d)
-
-
-def row_to_edge(row: sqlite3.Row | tuple) -> Edge:
-    return Edge(**dict(zip(EDGE_COLS, row)))
-
-
 class KkanbuStore:
     """One kkanbu database. ``path`` is a file (created if missing) or ``":memory:"``.
 
@@ -136,7 +122,6 @@ class KkanbuStore:
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlstore.connect(self.path, busy_timeout_s=busy_timeout_s, what=f"the kkanbu store {self.path}")
         self.conn = self.db.conn
-        self._lock = self.db.lock  # kkanbu.graph holds it while it reads a consistent graph
         self._graphs: dict[str, Any] = {}
         SCHEMA.apply(self.db)
 
@@ -161,8 +146,6 @@ class KkanbuStore:
     # --- profiles ------------------------------------------------------------------------------
     def of_who(self, name: str, *, create: bool = True) -> "Any":
         """Select the profile ``name``, creating it when ``create`` (``kkanbu_of_who``)."""
-        from .profile import Profile
-
         V.profile_name(name) if not name.startswith(SNAPSHOT_PREFIX) else None
         created = False
         if not self._profile_row(name):
@@ -277,8 +260,6 @@ class KkanbuStore:
                             edge_count=len(data["edges"]))
 
     def _load_rows(self, profile: str, data: dict) -> None:
-        from .profile import check_import_rows
-
         check_import_rows(data)
         self.conn.executemany(
             f"INSERT INTO nodes (profile, {', '.join(NODE_COLS[:1] + NODE_COLS[2:])}) "
@@ -361,8 +342,6 @@ class KkanbuStore:
     def open_snapshot(self, ref: str | Path) -> "Any":
         """A read-only ``Profile`` answering from a snapshot (a hash / prefix, or an exported JSON
         file, which is imported first). Every learning call on it raises ``FrozenProfileError``."""
-        from .profile import Profile
-
         if isinstance(ref, Path) or (isinstance(ref, str) and (ref.endswith(".json") or "/" in ref)):
             ref = self.import_(Path(ref)).snapshot_hash
         h = self._resolve_snapshot(ref)

@@ -17,11 +17,12 @@ from pydantic import BaseModel
 
 import sqlstore
 from servers.audit import now_iso
+from servers.errors import ServersError
 
 PREFIX = "ndt_"
 
 
-class TokenError(Exception):
+class TokenError(ServersError):
     """A token operation that cannot be done."""
 
 
