@@ -36,7 +36,7 @@ def write(name: str, data: dict, out: Path, gpu: bool) -> None:
 def policy_config(args):
     """(Go1Config, record) for --policy / --untrained / the shipped file."""
     from navlab.sim.bodies.go1 import Go1Config
-    from navlab.sim.locomotion import weights as wlib
+    from navlab.sim.bodies import go1_weights as wlib
 
     path = args.policy
     if args.untrained:

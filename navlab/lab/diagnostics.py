@@ -482,19 +482,20 @@ def check_params(fn: Callable, name: str, params: dict) -> None:
                               f"{', '.join(valid) or 'none'}")
 
 
-def run_diagnostic(ctx) -> dict:
-    """The ``diagnose`` job: load the trained seed, the promoted toolkit and the card's plugins, run one
-    diagnostic, and write ``diagnostic.json`` (and what the diagnostic writes) in the run folder.
+def run_diagnostic(ctx, loaded: list[str]) -> dict:
+    """The ``diagnose`` job once the promoted toolkit is loaded (`loaded`: what it registered): load the
+    trained seed and the card's plugins, run one diagnostic, and write ``diagnostic.json`` (and what the
+    diagnostic writes) in the run folder.
 
     spec: card_id, seed, diagnostic, params, train_job, config (the trained ExperimentConfig),
     workspace (its plugins are loaded, after the toolkit's)."""
-    from navlab.lab import components, toolkit
+    from navlab.lab import components
     from navlab.lab.trainers import load_policy
     from navlab.lab.workspace import ExperimentConfig
 
     spec = ctx.spec
     name, params = spec["diagnostic"], dict(spec.get("params") or {})
-    loaded = toolkit.load_promoted(ctx.lab_root)
+    loaded = list(loaded)
     if spec.get("workspace") and Path(spec["workspace"]).is_dir():
         loaded += components.load_plugins(Path(spec["workspace"]), spec.get("card_id") or "workspace")
     component = get("diagnostic", name)

@@ -117,7 +117,8 @@ def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoi
 
 
 def diagnose(ctx) -> dict:
-    """A named diagnostic of a trained seed (see `navlab.lab.diagnostics`)."""
+    """A named diagnostic of a trained seed (see `navlab.lab.diagnostics`), with the promoted toolkit."""
     from navlab.lab.diagnostics import run_diagnostic
+    from navlab.lab.toolkit import load_promoted
 
-    return run_diagnostic(ctx)
+    return run_diagnostic(ctx, load_promoted(ctx.lab_root))

@@ -25,7 +25,7 @@ COMPOSITE_WEIGHTS = {0.01: 1.0, 0.02: 1.0, 0.04: 1.0, 0.08: 1.5, 0.12: 2.0, 0.16
 _HASHED_MODULES = ("config.py", "forest.py", "lidar.py", "env.py", "planner.py", "evaluation.py", "sweep.py",
                    "bodies/__init__.py", "bodies/base.py", "bodies/kinematic.py")
 # Hashed in addition when the sweep runs on the go1 body (the policy file's identity is in its record).
-_GO1_MODULES = ("bodies/go1.py", "bodies/go1_model.py", "locomotion/physics.py", "locomotion/weights.py")
+_GO1_MODULES = ("bodies/go1.py", "bodies/go1_model.py", "bodies/go1_physics.py", "bodies/go1_weights.py")
 
 
 @dataclasses.dataclass(frozen=True)

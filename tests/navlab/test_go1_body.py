@@ -13,7 +13,7 @@ from navlab import default_config, make_env
 from navlab.sim.bodies import make_body
 from navlab.sim.bodies.go1 import Go1Config
 from navlab.sim.errors import CommandRangeError, Go1PolicyError
-from navlab.sim.locomotion import weights as wlib
+from navlab.sim.bodies import go1_weights as wlib
 
 
 @pytest.fixture(scope="module")

@@ -5,7 +5,7 @@ import jax.numpy as jnp
 import numpy as np
 import pytest
 
-from navlab.sim.locomotion import weights as wlib
+from navlab.sim.bodies import go1_weights as wlib
 from navlab.sim.locomotion.joystick import CRITIC_DIM, METRIC_KEYS, JoystickEnv, default_joystick_config, sample_command
 
 

@@ -7,7 +7,7 @@ import mujoco
 import numpy as np
 
 from navlab.sim.bodies import go1_model as gm
-from navlab.sim.locomotion import physics as ph
+from navlab.sim.bodies import go1_physics as ph
 
 
 def test_only_foot_floor_pairs_can_collide():

@@ -45,7 +45,7 @@ def test_the_evaluation_hash_follows_the_bytes_of_the_simulation_it_runs(tmp_pat
     (tree / "navlab/sim/nets.py").write_text((tree / "navlab/sim/nets.py").read_text() + "\n# policies are free\n")
     assert _hash_of_tree(tree) == base  # networks are not part of the pinned evaluation
     go1 = _hash_of_tree(tree, "go1")
-    (tree / "navlab/sim/locomotion/weights.py").write_text((tree / "navlab/sim/locomotion/weights.py").read_text() + "\n#\n")
+    (tree / "navlab/sim/bodies/go1_weights.py").write_text((tree / "navlab/sim/bodies/go1_weights.py").read_text() + "\n#\n")
     assert _hash_of_tree(tree) == base and _hash_of_tree(tree, "go1") != go1  # go1's modules count on go1 only
     (tree / "navlab/sim/env.py").write_text((tree / "navlab/sim/env.py").read_text() + "\n#\n")
     assert _hash_of_tree(tree) != base

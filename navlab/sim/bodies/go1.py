@@ -1,7 +1,7 @@
 """``go1``: the Unitree Go1 in MJX under a frozen learned locomotion policy.
 
 One ``step`` (50 Hz): build the 48-D proprioception from the MJX state and the command
-(``navlab.sim.locomotion.physics``), run the frozen actor (``navlab.sim.locomotion.weights``) to 12 joint
+(``navlab.sim.bodies.go1_physics``), run the frozen actor (``navlab.sim.bodies.go1_weights``) to 12 joint
 targets, then 5 × 0.004 s physics steps of PD control (Kp 35, Kd 0.5) on the feet-only model
 (``go1_model``). Obstacles and LiDAR stay analytic in ``NavEnv`` from ``pose()``.
 
@@ -33,7 +33,7 @@ from navlab.sim.struct import pytree_dataclass
 
 @dataclasses.dataclass(frozen=True)
 class Go1Config:
-    """policy_path None = the shipped policy; fall limits (documented in ``locomotion.physics``);
+    """policy_path None = the shipped policy; fall limits (documented in ``go1_physics``);
     command ranges the eager check enforces (the envelope's)."""
 
     policy_path: str | None = None
@@ -64,8 +64,8 @@ class Go1Body:
 
     def __init__(self, config: Go1Config | None = None, dt: float = 0.02):
         from navlab.sim.bodies import go1_model as gm
-        from navlab.sim.locomotion import physics as ph
-        from navlab.sim.locomotion.weights import load_policy
+        from navlab.sim.bodies import go1_physics as ph
+        from navlab.sim.bodies.go1_weights import load_policy
 
         self.config = config or Go1Config()
         if abs(dt - ph.CTRL_DT) > 1e-9:
@@ -87,7 +87,7 @@ class Go1Body:
                         pose=pose, vel=jnp.zeros(3, jnp.float32))
 
     def step(self, s: Go1State, command: jax.Array) -> Go1State:
-        from navlab.sim.locomotion.weights import policy_action
+        from navlab.sim.bodies.go1_weights import policy_action
 
         ph = self._ph
         c = self.config

@@ -38,7 +38,7 @@ import jax
 import jax.numpy as jnp
 
 from navlab.sim.bodies import go1_model as gm
-from navlab.sim.locomotion import physics as ph
+from navlab.sim.bodies import go1_physics as ph
 from navlab.sim.struct import pytree_dataclass
 
 CRITIC_DIM = ph.OBS_DIM + 13

@@ -24,7 +24,7 @@ import numpy as np
 
 from navlab.sim.locomotion.joystick import JoystickEnv, default_joystick_config, sample_command
 from navlab.sim.locomotion.options import report_parser
-from navlab.sim.locomotion.weights import Go1Policy, load_policy, policy_action
+from navlab.sim.bodies.go1_weights import Go1Policy, load_policy, policy_action
 
 REGIONS = ("standing", "turn_in_place", "lateral", "turning", "forward_fast", "forward_slow")
 

@@ -20,7 +20,7 @@ Defaults: MuJoCo Playground's Go1 joystick PPO (8192 envs, unroll 20, 32 minibat
 γ 0.97, λ 0.95, lr 3e-4, entropy 1e-2, clip 0.3, max grad norm 1, 200M steps).
 
 The host loop :func:`train` reports progress (steps, reward, tracking errors, fall rate, steps/s,
-ETA) to a callback, writes the policy file (:mod:`navlab.sim.locomotion.weights`) every
+ETA) to a callback, writes the policy file (:mod:`navlab.sim.bodies.go1_weights`) every
 ``save_every`` chunks and at the end, and stops before ``time_limit_s`` would be exceeded, so a run
 cut short still leaves a usable, honestly recorded policy.
 """
@@ -40,8 +40,8 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
-from navlab.sim.locomotion import physics as ph
-from navlab.sim.locomotion import weights as wlib
+from navlab.sim.bodies import go1_physics as ph
+from navlab.sim.bodies import go1_weights as wlib
 from navlab.sim.locomotion.joystick import JoystickConfig, JoystickEnv, JoystickState, default_joystick_config
 from navlab.sim.locomotion.options import train_parser
 from navlab.sim.losses import gae, ppo_loss

@@ -28,7 +28,7 @@ from navlab.sim.errors import Go1PolicyError
 
 POLICY_FILE = "go1_policy.npz"
 OBS_DIM, ACTION_DIM = 48, 12
-SHIPPED_DIR = Path(__file__).resolve().parent.parent / "bodies" / "go1_policy"
+SHIPPED_DIR = Path(__file__).resolve().parent / "go1_policy"
 SHIPPED_PATH = SHIPPED_DIR / POLICY_FILE
 HOW_TO_TRAIN = ("train one with `nodrift navlab train-locomotion --out DIR` (or `python3 -m "
                 "navlab.sim.locomotion.train --out DIR` on a GPU) and pass its path as Go1Config(policy_path=...), "
