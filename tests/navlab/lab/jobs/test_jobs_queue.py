@@ -10,7 +10,7 @@ import time
 
 import pytest
 
-import tests.jobs.handlers  # noqa: F401  (registers the test kinds)
+import tests.navlab.lab.jobs.handlers  # noqa: F401  (registers the test kinds)
 from navlab.lab.jobs import JobQueue, JobStateError, UnknownJobError, UnknownKindError
 from navlab.lab.jobs.worker import Worker
 from navlab.lab.processes import child_env

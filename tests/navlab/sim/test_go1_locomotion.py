@@ -92,7 +92,7 @@ def test_cli_passes_options_to_the_locomotion_entry_points():
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     run = lambda *a: subprocess.run([sys.executable, "-m", "servers.cli", *a], capture_output=True, text=True,
                                     cwd=root, env={"PYTHONPATH": str(root), "PATH": "/usr/bin:/bin"}, timeout=120)
     out = run("navlab", "train-locomotion", "--help")

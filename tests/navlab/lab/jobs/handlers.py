@@ -38,4 +38,4 @@ def fail(ctx):
 
 
 for _name in ("count", "sleep", "where", "fail"):
-    register_kind(f"test-{_name}", f"tests.jobs.handlers:{_name}")
+    register_kind(f"test-{_name}", f"tests.navlab.lab.jobs.handlers:{_name}")

@@ -72,7 +72,7 @@ def test_mjx_import_writes_nothing_to_stdout():
     import sys
     from pathlib import Path
 
-    root = Path(__file__).resolve().parents[2]
+    root = Path(__file__).resolve().parents[3]
     code = "from navlab.sim.bodies.go1_model import put_go1; put_go1(); print('', end='')"
     r = subprocess.run([sys.executable, "-c", code], cwd=root, capture_output=True, text=True, timeout=120,
                        env={**__import__("os").environ, "PYTHONPATH": str(root), "JAX_PLATFORMS": "cpu"})
