@@ -80,7 +80,7 @@ def card_markdown(card: Card) -> str:
 
 
 def progression_markdown(prog: Progression) -> str:
-    out = [f"| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
+    out = ["| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
     for r in prog.rows:
         comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
         delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"

@@ -18,7 +18,7 @@ from typing import Any
 
 from cards import db as dbm
 from cards import export as exp
-from cards.anchors import AnchorRecord, AnchorSink, as_sink, records_of
+from cards.anchors import AnchorRecord, AnchorSink, as_sink
 from cards.errors import (
     AlreadyExists, InvalidInput, OrderViolation, ProvenanceMissing, StageViolation, TamperDetected,
     UnknownCard, UnknownRecord, UnknownStream,
@@ -27,10 +27,10 @@ from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, CardSummary, Design, Event, Expectation, Export, Interval,
     Lineage, LineageStep, Motivation, Note, NoteSpec, Progression, ProgressionRow, Proposal, ProposalSpec,
     Provenance, Register, SearchHit, SearchPage, SeedResult, Stream, StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec,
-    VerdictReport, VerifyProblem, VerifyReport,
+    VerdictReport, VerifyReport,
 )
 from cards.projection import (
-    CARD_COLUMNS, PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize,
+    PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize,
     fold, new_state, planned_seeds, planning_hash, planning_parts, seed_custom, seed_success, to_card, verdict_inputs,
 )
 from cards.validate import check_text, coerce, require_id
@@ -629,7 +629,7 @@ class CardStore:
     def lineage(self, card_id: str) -> Lineage:
         """The chain of cards, each answering its predecessor's open question (or built on its parent), oldest first."""
         require_id(card_id, "card_id")
-        chain, seen, current, via = [], set(), card_id, "start"
+        chain, seen, current = [], set(), card_id
         while current is not None and current not in seen:
             seen.add(current)
             state = self._state(current)
