@@ -24,7 +24,8 @@ def test_one_module_opens_sqlite_connections():
 
 
 def test_nothing_cites_a_brief_or_folder_outside_the_repository():
-    pattern = re.compile(r"ARCHITECTURE\.md|\.\./shared|shared/reference")
+    # Spelled in pieces, so that this file does not match itself.
+    pattern = re.compile("ARCHITECTURE" + r"\.md|\.\./" + "shared|" + "shared/" + "reference")
     hits = [p.relative_to(ROOT).as_posix() for p in tracked("*.py", "*.md", "*.toml", "*.txt")
             if pattern.search(p.read_text(errors="replace"))]
     assert hits == [], f"these files send readers outside the repository: {hits}"
