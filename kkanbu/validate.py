@@ -6,6 +6,8 @@ import math
 import re
 from typing import Any
 
+from sqlstore import NotCanonical, canonical_json
+
 from .errors import (CrossProfileEdgeError, InvalidConfidenceError, InvalidInputError, InvalidQuestionError,
                      InvalidTypeError)
 from .models import NodeType, RelationType
@@ -96,6 +98,11 @@ def metadata(value: Any) -> dict:
         return {}
     if not isinstance(value, dict):
         raise InvalidInputError(f"metadata must be a JSON object, got {value!r:.80}")
+    try:
+        canonical_json(value)
+    except NotCanonical as exc:  # NaN, Infinity or a non-JSON value: the store could not hash it
+        raise InvalidInputError(f"metadata is not plain JSON ({exc}); give finite numbers, strings, lists and "
+                                "objects") from None
     return value
 
 

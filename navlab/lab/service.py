@@ -224,8 +224,7 @@ class NavLab:
     def _anchor_in_jobs(self, jobs: list[Job], planning_hash: str | None, head: str) -> None:
         # The freeze's planning hash and the card's chain head live in navlab.db too: an outside anchor.
         for job in jobs:
-            spec = {**job.spec, "card_planning_hash": planning_hash, "card_head_at_launch": head}
-            self.queue.conn.execute("UPDATE jobs SET spec = ? WHERE id = ?", (json.dumps(spec, sort_keys=True), job.id))
+            self.queue.merge_spec(job.id, {"card_planning_hash": planning_hash, "card_head_at_launch": head})
 
     def crater_reason(self, card_id: str, seed: int) -> str | None:
         """Why the seed cratered (see the module docstring), or None when it did not."""

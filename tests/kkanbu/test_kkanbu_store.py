@@ -49,6 +49,7 @@ def test_profiles_are_isolated(store):
     ({"edges": [{"target_id": "n1", "relation_type": "supports", "weight": 2}]},
      E.InvalidConfidenceError),
     ({"edges": [{"target": "n1"}]}, E.InvalidInputError),
+    ({"metadata": {"effect": float("nan")}}, E.InvalidInputError),  # the store could not hash it
 ])
 def test_bad_learn_input_raises_and_leaves_graph_unchanged(store, kwargs, error, state_of):
     p = store.of_who("ada")

@@ -258,6 +258,12 @@ class JobQueue:
                           (time.time(), pid, job_id))
         return bool(self._row(job_id)["cancel_requested"])
 
+    def merge_spec(self, job_id: str, extra: dict[str, Any]) -> Job:
+        """Add `extra` to a job's spec (the launch records the card's hashes there, an outside anchor)."""
+        spec = {**self.get(job_id).spec, **extra}
+        self.conn.execute("UPDATE jobs SET spec = ? WHERE id = ?", (json.dumps(spec, sort_keys=True), job_id))
+        return self.get(job_id)
+
     def report_progress(self, job_id: str, fraction: float | None = None, message: str | None = None,
                         rate: float | None = None, eta_s: float | None = None) -> None:
         if fraction is not None:
