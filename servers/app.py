@@ -28,7 +28,7 @@ from mcp.server.mcpserver import MCPServer
 from servers.audit import AuditLog
 from servers.enforce import RoleEnforcer
 from servers.errors import guard
-from servers.lab import Lab, open_lab
+from servers.lab_dir import Lab, open_lab
 from servers.roles import Manifest, load_manifest
 from servers.tokens import LabTokenVerifier, TokenStore
 

@@ -12,7 +12,7 @@ from typing import Annotated, Literal
 from pydantic import Field
 
 from cards.errors import CardsError
-from cards.lab import DB_NAME, lab_anchors, open_lab_store
+from cards.lab_store import DB_NAME, lab_anchors, open_lab_store
 from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, Design, Event, Expectation, Export, Lineage, Motivation,
     Note, NoteSpec, Progression, Proposal, ProposalSpec, Provenance, Register, SearchPage, SeedResult, Stream,

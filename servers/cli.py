@@ -18,7 +18,7 @@ from servers import catalog
 from servers.app import NodriftServer, ServerConfig
 from servers.audit import read_lab_audit
 from servers.errors import ServersError
-from servers.lab import LabError, open_lab
+from servers.lab_dir import LabError, open_lab
 from servers.roles import ManifestError, load_manifest
 from servers.tokens import TokenError, TokenStore
 from servers.transports import TransportError, configure_logging, run_http, run_stdio, stdout_to_stderr

@@ -12,7 +12,7 @@ import sys
 import time
 from pathlib import Path
 
-from servers.lab import open_lab
+from servers.lab_dir import open_lab
 from servers.loop import LoopConfig, freeze_profile, run_loop
 
 
@@ -42,7 +42,7 @@ def run_demo(lab: str | Path = "nodrift-demo-lab", arm: str = "with-kkanbu", rep
                                  replicates=replicates, kkanbu_snapshot=snapshot if arm == "with-kkanbu" else None))
     card_id = record.cards[-1]
 
-    from cards.lab import open_lab_store
+    from cards.lab_store import open_lab_store
     from navlab.sim.plots import density_profile_png
 
     store = open_lab_store(root)

@@ -19,7 +19,7 @@ from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import BaseModel, Field
 
 from cards.errors import CardsError
-from cards.lab import open_lab_store
+from cards.lab_store import open_lab_store
 from navlab.lab import components
 from navlab.lab import diagnostics  # noqa: F401  (registers the built-in diagnostics; imports no JAX)
 from navlab.lab.anchors import STREAMS, anchor_config

@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from cards.lab import open_lab_store
+from cards.lab_store import open_lab_store
 from kkanbu.store import KkanbuStore
 from navlab.lab.jobs import JobQueue
 

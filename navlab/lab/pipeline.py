@@ -102,7 +102,7 @@ def evaluate(ctx) -> dict:
 
 
 def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoint_hash: str) -> None:
-    from cards.lab import open_lab_store
+    from cards.lab_store import open_lab_store
 
     densities = []
     for density, rates in sorted(result.per_density.items()):

@@ -10,7 +10,7 @@ import pytest
 from mcp import Client
 
 from servers.app import ServerConfig
-from cards.lab import ANCHORS_NAME as ANCHORS
+from cards.lab_store import ANCHORS_NAME as ANCHORS
 from servers.cardstore import DB
 from servers.cli import build_server
 from tests.cards.cards_helpers import FORGER, PREDICTION_EDIT, planning, shell

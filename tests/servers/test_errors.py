@@ -6,7 +6,7 @@ import pytest
 
 from servers.cli import CliError
 from servers.errors import ServersError, to_tool_error
-from servers.lab import LabError
+from servers.lab_dir import LabError
 from servers.loop import LoopError
 from servers.roles import ManifestError, UnknownRoleError
 from servers.tokens import TokenError

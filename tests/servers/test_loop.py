@@ -6,7 +6,7 @@ import json
 
 import pytest
 
-from cards.lab import open_lab_store
+from cards.lab_store import open_lab_store
 from servers.loop import AXES
 from tests.servers.support import nodrift_cli
 

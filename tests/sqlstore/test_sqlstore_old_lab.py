@@ -9,7 +9,7 @@ from pathlib import Path
 import pytest
 
 import sqlstore
-from cards.lab import lab_anchors, open_lab_store
+from cards.lab_store import lab_anchors, open_lab_store
 from kkanbu import KkanbuStore
 from navlab.lab.jobs import JobQueue
 from navlab.lab.jobs.handlers import load, target_of
