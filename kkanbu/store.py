@@ -122,7 +122,6 @@ class KkanbuStore:
             Path(self.path).parent.mkdir(parents=True, exist_ok=True)
         self.db = sqlstore.connect(self.path, busy_timeout_s=busy_timeout_s, what=f"the kkanbu store {self.path}")
         self.conn = self.db.conn
-        self._graphs: dict[str, Any] = {}
         SCHEMA.apply(self.db)
 
     # --- plumbing ------------------------------------------------------------------------------
@@ -144,7 +143,7 @@ class KkanbuStore:
         self.close()
 
     # --- profiles ------------------------------------------------------------------------------
-    def of_who(self, name: str, *, create: bool = True) -> "Any":
+    def of_who(self, name: str, *, create: bool = True) -> Profile:
         """Select the profile ``name``, creating it when ``create`` (``kkanbu_of_who``)."""
         V.profile_name(name) if not name.startswith(SNAPSHOT_PREFIX) else None
         created = False
@@ -339,7 +338,7 @@ class KkanbuStore:
         h = self._resolve_snapshot(ref)
         return json.loads(self.q("SELECT payload FROM snapshots WHERE hash = ?", (h,))[0][0])
 
-    def open_snapshot(self, ref: str | Path) -> "Any":
+    def open_snapshot(self, ref: str | Path) -> Profile:
         """A read-only ``Profile`` answering from a snapshot (a hash / prefix, or an exported JSON
         file, which is imported first). Every learning call on it raises ``FrozenProfileError``."""
         if isinstance(ref, Path) or (isinstance(ref, str) and (ref.endswith(".json") or "/" in ref)):
