@@ -131,7 +131,7 @@ def build(config: ServerConfig) -> NodriftServer:
 
     @server.tool(read_only=True)
     async def nav_file_list(card_id: CardId) -> list[FileInfo]:
-        """List the workspace's files."""
+        """List the workspace's files: config.toml and plugins/ (the approved content), probes/ (diagnose only)."""
         return lab.workspaces.files(card_id)
 
     @server.tool(read_only=True)
@@ -141,7 +141,11 @@ def build(config: ServerConfig) -> NodriftServer:
 
     @server.tool()
     async def nav_file_write(card_id: CardId, path: RelPath, text: str) -> FileInfo:
-        """Write a text file in the workspace, e.g. plugins/probe.py (1 MB limit; voids an approval)."""
+        """Write a text file in the workspace (1 MB limit). plugins/*.py (and any file under plugins/) is code
+        that train and evaluate jobs run: writing one voids the approval, and launching or relaunching needs a
+        fresh review. probes/*.py is for diagnosis only: diagnose jobs load it after the plugins, it is outside
+        the approved content, and writing one voids no approval and blocks no launch or relaunch — put a
+        diagnostic written to analyse a launched card there (register it like a plugin's)."""
         return lab.workspaces.write_file(card_id, path, text)
 
     @server.tool(read_only=True)
@@ -166,13 +170,15 @@ def build(config: ServerConfig) -> NodriftServer:
     @server.tool()
     async def nav_review(card_id: CardId, decision: Literal["approve", "reject"],
                          notes: Annotated[str, Field(min_length=1, description="what you checked and why")]) -> Review:
-        """Approve or reject the workspace; an approval binds to its exact content and needs a passing envelope."""
+        """Approve or reject the workspace; an approval binds to its exact content (config.toml and every file under
+        plugins/; probes/ are outside it) and needs a passing envelope."""
         caller = current_caller()
         return lab.review(card_id, decision, notes, caller.role if caller else "unknown")
 
     @server.tool(read_only=True)
     async def nav_approval(card_id: CardId) -> ApprovalStatus:
-        """Is the workspace approved, and is the approval still valid for its current content?"""
+        """Is the workspace approved, and is the approval still valid for its current content? When void, the
+        reason names the config keys and plugin files that changed."""
         return lab.approval(card_id)
 
     # -- jobs ------------------------------------------------------------------------------------
@@ -193,7 +199,9 @@ def build(config: ServerConfig) -> NodriftServer:
 
     @server.tool()
     async def nav_relaunch(job_id: JobId) -> Job:
-        """Relaunch a failed job; refused unless a debug note was appended to its card since it failed."""
+        """Relaunch a failed or cancelled job; refused unless a debug note was appended to its card since it ended,
+        and, when the configuration or plugins/ changed since the job's launch, until the code-reviewer approved
+        the current content (probes/ do not count)."""
         return lab.relaunch(job_id)
 
     @server.tool(read_only=True)
@@ -310,7 +318,8 @@ def build(config: ServerConfig) -> NodriftServer:
                                "e.g. {'episodes': 10}"))] = None,
                            train_job: Annotated[str | None, Field(description=(
                                "a train job id; omit for the card's newest train job of this seed"))] = None) -> Job:
-        """Queue a diagnostic of a trained seed (runs in a worker); poll it with nav_diagnostic_result."""
+        """Queue a diagnostic of a trained seed (runs in a worker; it loads the card's plugins/ and probes/);
+        poll it with nav_diagnostic_result."""
         return lab.diagnose(card_id, seed, diagnostic, params or {}, train_job)
 
     @server.tool(read_only=True)

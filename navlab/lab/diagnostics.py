@@ -488,16 +488,22 @@ def run_diagnostic(ctx, loaded: list[str]) -> dict:
     diagnostic writes) in the run folder.
 
     spec: card_id, seed, diagnostic, params, train_job, config (the trained ExperimentConfig),
-    workspace (its plugins are loaded, after the toolkit's)."""
+    workspace (its plugins/ and then its probes/ are loaded, after the toolkit's)."""
     from navlab.lab import components
     from navlab.lab.trainers import load_policy
-    from navlab.lab.workspace import ExperimentConfig
+    from navlab.lab.workspace import PROBES, ExperimentConfig
 
     spec = ctx.spec
     name, params = spec["diagnostic"], dict(spec.get("params") or {})
     loaded = list(loaded)
     if spec.get("workspace") and Path(spec["workspace"]).is_dir():
-        loaded += components.load_plugins(Path(spec["workspace"]), spec.get("card_id") or "workspace")
+        workspace, label = Path(spec["workspace"]), spec.get("card_id") or "workspace"
+        loaded += components.load_plugins(workspace, label)
+        # Probes are diagnose-only code outside the approved content (see navlab.lab.workspace).
+        for probe in sorted((workspace / PROBES).glob("*.py")):
+            components.load_file(probe, f"nodrift_probes.{label}.{probe.stem}", f"probe {label}/{probe.name}",
+                                 f"probe {probe.name} of workspace {label!r}")
+            loaded.append(f"{PROBES}/{probe.name}")
     component = get("diagnostic", name)
     check_params(component.factory, name, params)
     exp = ExperimentConfig.model_validate(spec["config"])

@@ -11,7 +11,13 @@ This is what navlab's MCP tools call (one method each). Launch rules:
   is below half of the card's reference composite (the parent card's mean, or the stream anchor's),
   or below 5 points when there is no reference: replication would not change the conclusion.
 - `relaunch(job)`: a failed or cancelled job again, refused unless a debug note was appended to the
-  card after the job ended.
+  card after the job ended, and, when the workspace's approved content (configuration, plugins/)
+  changed since the job was launched, unless the code-reviewer approved the current content.
+
+Every launched job records in its spec the workspace content it was launched with
+(`workspace_at_launch`: content hash, configuration, plugin files' sha256), beside the card's
+planning hash.
+Probes (`probes/`) are outside the approved content: writing one voids nothing.
 """
 
 from __future__ import annotations
@@ -34,7 +40,7 @@ from navlab.lab.processes import run_python_check
 from navlab.sim.sweep import eval_hash
 from navlab.lab.review import ApprovalStatus, Review, ReviewBook
 from navlab.lab.toolkit import Toolkit
-from navlab.lab.workspace import ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
+from navlab.lab.workspace import PROBES, ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces, content_changes
 
 OFFLINE = ("pil-control", "pil-trajectory", "iql")
 CRATER_FRACTION = 0.5
@@ -161,13 +167,15 @@ class NavLab:
                 failed = "; ".join(f"{c.name}: {c.why}" for c in report.failures())
                 raise LaunchError(f"cannot approve {card_id!r}: the envelope fails ({failed}); reject it instead "
                                   "with notes for the builder")
-        review = self.reviews.record(card_id, decision, self.workspaces.content_hash(card_id), notes, reviewer)
+        review = self.reviews.record(card_id, decision, self.workspaces.content_hash(card_id), notes, reviewer,
+                                     self.workspaces.content_manifest(card_id))
         if self.cards.get(card_id).stage != "planning":
             self.cards.append_note(card_id, {"kind": "build", "text": f"review: {decision} — {notes}"})
         return review
 
     def approval(self, card_id: str) -> ApprovalStatus:
-        return self.reviews.status(card_id, self.workspaces.content_hash(card_id))
+        return self.reviews.status(card_id, self.workspaces.content_hash(card_id),
+                                   self.workspaces.content_manifest(card_id))
 
     # -- launching -----------------------------------------------------------------------------------
 
@@ -218,6 +226,7 @@ class NavLab:
         for job in jobs:
             self.cards.record_launch(card_id, job.id)
         self._anchor_in_jobs(jobs, card.planning_hash, card.head_hash)
+        self._content_in_jobs(card_id, jobs)
         return Launched(card_id=card_id, seeds=[seeds[0]], jobs=[self.queue.get(j.id) for j in jobs],
                         planning_hash=card.planning_hash)
 
@@ -225,6 +234,16 @@ class NavLab:
         # The freeze's planning hash and the card's chain head live in navlab.db too: an outside anchor.
         for job in jobs:
             self.queue.merge_spec(job.id, {"card_planning_hash": planning_hash, "card_head_at_launch": head})
+
+    def _content_in_jobs(self, card_id: str, jobs: list[Job]) -> None:
+        # The approved content each job was launched with; relaunch compares it with the workspace's now.
+        content = {"workspace_at_launch": self._content_record(card_id)}
+        for job in jobs:
+            if job.card_id == card_id:  # a reused dataset job of another card keeps its own record
+                self.queue.merge_spec(job.id, content)
+
+    def _content_record(self, card_id: str) -> dict[str, Any]:
+        return {"hash": self.workspaces.content_hash(card_id), **self.workspaces.content_manifest(card_id)}
 
     def crater_reason(self, card_id: str, seed: int) -> str | None:
         """Why the seed cratered (see the module docstring), or None when it did not."""
@@ -265,6 +284,8 @@ class NavLab:
         jobs = [j for seed in todo for j in self._seed_jobs(card_id, config, seed, data_job)]
         for job in jobs:
             self.cards.record_launch(card_id, job.id)
+        self._content_in_jobs(card_id, jobs)
+        jobs = [self.queue.get(j.id) for j in jobs]
         return Launched(card_id=card_id, seeds=todo, jobs=jobs, planning_hash=card.planning_hash,
                         note=f"override: {crater}" if crater else "")
 
@@ -277,17 +298,40 @@ class NavLab:
             if not any(n.at > (job.finished or "") for n in notes):
                 raise LaunchError(f"job {job_id!r} failed at {job.finished}; append a debug note to card "
                                   f"{job.card_id!r} (what failed, what you changed) before relaunching it")
+            self._require_fresh_approval(job)
         return self.queue.requeue(job_id)
+
+    def _require_fresh_approval(self, job: Job) -> None:
+        """A job runs the workspace's plugins as they are now: when the approved content changed since
+        its launch, the current content needs its own approval; the job then records it as launched."""
+        launched = job.spec.get("workspace_at_launch")
+        if not launched or not self.workspaces.path(job.card_id).is_dir():
+            return  # launched before the record existed, or not a workspace job
+        current = self.workspaces.content_hash(job.card_id)
+        if current == launched.get("hash"):
+            return
+        status = self.approval(job.card_id)
+        if not status.approved:
+            now = self.workspaces.content_manifest(job.card_id)
+            what = "; ".join(content_changes(launched, now)) or "config.toml's text (the same values)"
+            raise LaunchError(f"job {job.id!r} cannot be relaunched: workspace {job.card_id!r} changed since the job "
+                              f"was launched ({what}) and the current content is not approved ({status.reason}); "
+                              "ask the code-reviewer for a fresh review (nav_review), then relaunch")
+        self.queue.merge_spec(job.id, {"workspace_at_launch": self._content_record(job.card_id)})
 
     # -- diagnostics ---------------------------------------------------------------------------------
 
     def diagnostic_names(self, card_id: str) -> dict[str, list[str]]:
         """Diagnostics a diagnose job of `card_id` can run: built-in, promoted toolkit, the card's plugins
-        (read statically; nothing of the workspace is imported here)."""
+        and probes (read statically; nothing of the workspace is imported here)."""
         import navlab.lab.diagnostics  # noqa: F401  (registers the built-ins; no JAX)
 
-        plugins = components.declared(self.workspaces.path(card_id)) if self.workspaces.path(card_id).is_dir() \
-            else set()
+        workspace = self.workspaces.path(card_id)
+        plugins = set()
+        if workspace.is_dir():
+            plugins = components.declared(workspace)
+            for probe in sorted((workspace / PROBES).glob("*.py")):
+                plugins |= components.declared_in(probe)
         return {"built-in": sorted(c.name for c in components.listing("diagnostic") if c.source == "navlab"),
                 "toolkit": self.toolkit.promoted_names(),
                 "workspace": sorted(n for k, n in plugins if k == "diagnostic")}

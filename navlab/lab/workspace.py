@@ -3,6 +3,11 @@
     lab/workspaces/<card>/config.toml     the `ExperimentConfig` (TOML)
     lab/workspaces/<card>/parent.json     where it was copied from (a card or a stream anchor)
     lab/workspaces/<card>/plugins/*.py    optional plugin code (see `navlab.lab.components`)
+    lab/workspaces/<card>/probes/*.py     diagnostic probes, loaded by diagnose jobs only
+
+The approved content (`content_hash`, `content_manifest`) is what train and evaluate jobs run: the
+configuration and every file under ``plugins/`` (names and bytes). Probes, notes and anything else
+are outside it, so writing a probe to diagnose a launched card voids nothing.
 
 File access is confined to the workspace: absolute paths, ``..`` and links that leave it are
 refused, and files have a size limit. `diff` against the parent gives the card's config diff.
@@ -27,6 +32,11 @@ from navlab.sim.errors import NavlabError
 MAX_FILE_BYTES = 1_000_000
 CONFIG = "config.toml"
 PARENT = "parent.json"
+PLUGINS = "plugins"
+PROBES = "probes"
+#: Written by Python or by `write_file`, never by the builder: not part of the approved content.
+NOT_CONTENT_DIRS = {"__pycache__"}
+NOT_CONTENT_SUFFIXES = (".pyc", ".tmp")
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
 Paradigm = Literal["pil-control", "pil-trajectory", "iql", "ppo", "ppo-privileged"]
 
@@ -135,6 +145,22 @@ def set_dotted(data: dict[str, Any], key: str, value: Any) -> dict[str, Any]:
     return out
 
 
+def content_changes(before: dict[str, Any], after: dict[str, Any]) -> list[str]:
+    """What changed between two `Workspaces.content_manifest`s, in words: config keys, then plugin files."""
+    a, b = flatten(before.get("config") or {}), flatten(after.get("config") or {})
+    changes = [f"config {k}: {json.dumps(a.get(k))} -> {json.dumps(b.get(k))}" for k in sorted(set(a) | set(b))
+               if a.get(k) != b.get(k)]
+    fa, fb = before.get("files") or {}, after.get("files") or {}
+    for rel in sorted(set(fa) | set(fb)):
+        if rel not in fa:
+            changes.append(f"plugin file {rel} added")
+        elif rel not in fb:
+            changes.append(f"plugin file {rel} removed")
+        elif fa[rel] != fb[rel]:
+            changes.append(f"plugin file {rel} edited")
+    return changes
+
+
 def load_config_text(text: str, where: str) -> ExperimentConfig:
     try:
         return ExperimentConfig.model_validate(tomllib.loads(text))
@@ -176,7 +202,9 @@ class Workspaces:
         path = self.path(card_id)
         if path.exists():
             raise WorkspaceError(f"workspace {card_id!r} already exists; edit it instead of creating it again")
-        (path / "plugins").mkdir(parents=True)
+        (path / PLUGINS).mkdir(parents=True)
+        (path / PROBES).mkdir()
+        # Plugins are the card's approved code and travel to the child; probes diagnosed the parent only.
         if parent_dir is not None and (parent_dir / "plugins").is_dir():
             for plugin in sorted((parent_dir / "plugins").glob("*.py")):
                 shutil.copy2(plugin, path / "plugins" / plugin.name)
@@ -199,13 +227,29 @@ class Workspaces:
                              config=self.config(card_id), content_hash=self.content_hash(card_id),
                              files=self.files(card_id))
 
+    def plugin_files(self, card_id: str) -> list[str]:
+        """Workspace-relative paths of every file under plugins/ (a plugin may read its data files),
+        less the caches Python and `write_file` leave: the code part of the approved content."""
+        path = self._existing(card_id)
+        return sorted(str(p.relative_to(path)) for p in (path / PLUGINS).rglob("*")
+                      if p.is_file() and not p.name.endswith(NOT_CONTENT_SUFFIXES)
+                      and not NOT_CONTENT_DIRS & set(p.relative_to(path).parts))
+
     def content_hash(self, card_id: str) -> str:
         """sha256 over the configuration and every plugin file: what an approval binds to."""
         path = self._existing(card_id)
         h = hashlib.sha256()
-        for rel in [CONFIG] + sorted(str(p.relative_to(path)) for p in (path / "plugins").rglob("*") if p.is_file()):
+        for rel in [CONFIG] + self.plugin_files(card_id):
             h.update(rel.encode() + b"\0" + (path / rel).read_bytes() + b"\0")
         return h.hexdigest()
+
+    def content_manifest(self, card_id: str) -> dict[str, Any]:
+        """What the content hash covers, itemised, so a voided approval can say what changed:
+        {'config': the configuration as JSON, 'files': {plugin path: sha256}}."""
+        path = self._existing(card_id)
+        return {"config": self.config(card_id).model_dump(mode="json"),
+                "files": {rel: hashlib.sha256((path / rel).read_bytes()).hexdigest()
+                          for rel in self.plugin_files(card_id)}}
 
     # -- edit ----------------------------------------------------------------------------------------
 
