@@ -307,6 +307,10 @@ class Workspaces:
         target = self._confined(card_id, rel)
         if target.name in (CONFIG, PARENT) and target.parent == self.path(card_id):
             raise WorkspaceError(f"{rel!r} is managed by navlab; change the configuration with the config tools")
+        if target.name.endswith(NOT_CONTENT_SUFFIXES) or NOT_CONTENT_DIRS & set(Path(rel).parts):
+            # Outside the approved content, yet Python may run a cache: no one writes these but Python.
+            raise WorkspaceError(f"{rel!r} is a cache or temporary name (__pycache__, .pyc, .tmp) that the approval "
+                                 "does not cover; write the source file (e.g. plugins/encoder.py) instead")
         data = text.encode("utf-8")
         if len(data) > MAX_FILE_BYTES:
             raise WorkspaceError(f"file {rel!r} would be {len(data)} bytes, over the {MAX_FILE_BYTES}-byte limit; "

@@ -26,8 +26,8 @@ EXPECTED = {
                  ("cards", "0004_card_columns"), ("servers.audit", "0001_audit_log")},
     "kkanbu.db": {("kkanbu", "001_schema"), ("servers.audit", "0001_audit_log")},
     "navlab.db": {("navlab.jobs", "0001_jobs"), ("navlab.jobs", "0002_pipeline_targets"),
-                  ("navlab.review", "0001_reviews"), ("navlab.toolkit", "0001_toolkit"), ("navlab.pins", "0001_pins"),
-                  ("servers.audit", "0001_audit_log")},
+                  ("navlab.review", "0001_reviews"), ("navlab.review", "0002_review_manifest"),
+                  ("navlab.toolkit", "0001_toolkit"), ("navlab.pins", "0001_pins"), ("servers.audit", "0001_audit_log")},
     "auth.db": {("servers.tokens", "0001_tokens")},
 }
 
@@ -65,11 +65,14 @@ def open_every_store(lab: Path) -> list:
 
 
 def moved_targets(contents: dict) -> dict:
-    """What navlab.jobs 0002 changes: job targets from navlab.pipeline:<fn> to navlab.lab.pipeline:<fn>."""
+    """What the later migrations change: navlab.jobs 0002 moves job targets from navlab.pipeline:<fn> to
+    navlab.lab.pipeline:<fn>; navlab.review 0002 adds an empty `manifest` column to the reviews."""
     if "jobs" not in contents:
         return contents
     jobs = [(*r[:2], r[2].replace("navlab.pipeline:", "navlab.lab.pipeline:", 1), *r[3:]) for r in contents["jobs"]]
-    return {**contents, "jobs": sorted(jobs, key=repr)}
+    reviews = [(*r, None) for r in contents["reviews"]]
+    schema = sorted((t, n, sql[:-1] + ", manifest TEXT)" if n == "reviews" else sql) for t, n, sql in contents["schema"])
+    return {**contents, "jobs": sorted(jobs, key=repr), "reviews": sorted(reviews, key=repr), "schema": schema}
 
 
 @pytest.fixture

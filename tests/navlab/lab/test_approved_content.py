@@ -6,7 +6,7 @@ import pytest
 
 from navlab.lab.anchors import anchor_config
 from navlab.lab.review import ReviewBook
-from navlab.lab.workspace import Workspaces, content_changes
+from navlab.lab.workspace import WorkspaceError, Workspaces, content_changes
 
 
 @pytest.fixture
@@ -76,3 +76,10 @@ def test_a_child_workspace_copies_plugins_not_probes(ws):
     ws.write_file("pil-b1", "probes/why.py", "z = 1\n")
     ws.create("pil-b2", "pil-b1", ws.config("pil-b1"), ws.path("pil-b1"))
     assert [f.path for f in ws.files("pil-b2") if f.path.startswith(("plugins", "probes"))] == ["plugins/enc.py"]
+
+
+@pytest.mark.parametrize("rel", ["plugins/__pycache__/enc.cpython-311.pyc", "plugins/enc.pyc", "plugins/enc.py.tmp"])
+def test_the_file_tool_writes_no_cache_the_approval_skips(ws, rel):
+    with pytest.raises(WorkspaceError, match="cache or temporary name"):
+        ws.write_file("pil-b1", rel, "x = 1\n")
+    assert not (ws.path("pil-b1") / rel).exists()
