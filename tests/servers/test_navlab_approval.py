@@ -31,6 +31,16 @@ async def approve(R, card, notes="envelope passes; one axis"):
     await R.ok("code-reviewer", "nav_review", card_id=card, decision="approve", notes=notes)
 
 
+async def launch_and_cancel(R, lab, card, debug_note):
+    """Approve and launch the card, cancel its evaluate job and note why: a job ready to relaunch."""
+    await approve(R, card)
+    launched = await R.ok("maintainer", "nav_launch", card_id=card)
+    evaluate = launched["jobs"][-1]["id"]
+    await R.ok("maintainer", "nav_job_cancel", job_id=evaluate)
+    CardStore(lab / "cards.db").append_note(card, {"kind": "debug", "text": debug_note})
+    return evaluate
+
+
 async def test_a_plugin_edited_after_approval_blocks_launch_naming_the_file(lab):
     R, card = await with_workspace(lab)
     await R.ok("experiment-builder", "nav_file_write", card_id=card, path="plugins/enc.py", text="X = 1\n")
@@ -67,11 +77,7 @@ async def test_a_probe_written_after_approval_voids_nothing(lab):
 
 async def test_relaunch_after_the_workspace_changed_needs_a_fresh_review(lab):
     R, card = await with_workspace(lab)
-    await approve(R, card)
-    launched = await R.ok("maintainer", "nav_launch", card_id=card)
-    evaluate = launched["jobs"][-1]["id"]
-    await R.ok("maintainer", "nav_job_cancel", job_id=evaluate)
-    CardStore(lab / "cards.db").append_note(card, {"kind": "debug", "text": "lr too high; lowered it"})
+    evaluate = await launch_and_cancel(R, lab, card, "lr too high; lowered it")
     # A probe after launch blocks nothing; a config edit does.
     await R.ok("experiment-debugger", "nav_file_write", card_id=card, path="probes/why.py", text=PROBE)
     await R.ok("experiment-builder", "nav_config_set", card_id=card, changes={"trainer.learning_rate": 3e-4})
@@ -89,10 +95,6 @@ async def test_relaunch_after_the_workspace_changed_needs_a_fresh_review(lab):
 
 async def test_relaunch_of_an_unchanged_workspace_needs_no_new_review(lab):
     R, card = await with_workspace(lab)
-    await approve(R, card)
-    launched = await R.ok("maintainer", "nav_launch", card_id=card)
-    evaluate = launched["jobs"][-1]["id"]
-    await R.ok("maintainer", "nav_job_cancel", job_id=evaluate)
-    CardStore(lab / "cards.db").append_note(card, {"kind": "debug", "text": "cancelled by mistake"})
+    evaluate = await launch_and_cancel(R, lab, card, "cancelled by mistake")
     await R.ok("experiment-debugger", "nav_file_write", card_id=card, path="probes/why.py", text=PROBE)
     assert (await R.ok("experiment-debugger", "nav_relaunch", job_id=evaluate))["state"] == "queued"
