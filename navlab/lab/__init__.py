@@ -3,6 +3,7 @@ toolkit, the job queue and its workers, the pipeline's job handlers and the laun
 
 It never imports JAX in a server process: job handlers (`pipeline`, the diagnostics' bodies) import
 `navlab.sim` inside the functions that run in worker processes. It may use `cards` and sqlstore,
-and of the simulation layer only its JAX-free modules (`config`, `errors`, `files`, `sweep`, `cli_style`) at
+and of the simulation layer only its JAX-free modules (`config`, `errors`, `files`, `sweep`, `cli_style`,
+`filter_configs`) at
 import time.
 """

@@ -23,6 +23,7 @@ from pathlib import Path
 from pydantic import BaseModel
 
 from navlab.sim.errors import NavlabError
+from navlab.sim.filter_configs import FILTER_CONFIGS, describe, summary
 
 KINDS = ("encoder", "action_head", "reward_term", "filter", "diagnostic")
 #: The reward terms of appendix B that the environment computes itself (scales go in `reward`).
@@ -153,5 +154,6 @@ register("encoder", "attention", params={"heads": "attention heads (4)", "embed"
 register("action_head", "command", description="tanh-rescaled command")(lambda: "command")
 register("action_head", "categorical", params={"bins": "bins per command axis"},
          description="a categorical distribution per command axis")(lambda: "categorical")
-register("filter", "collision-cone", params={"cone_deg": "half-angle of the cone", "decel": "deceleration cap"},
-         description="slows the command when LiDAR sees an obstacle inside the heading cone")(lambda: "collision-cone")
+# Filters come from navlab.sim.filter_configs: one name and one parameter list (its config's fields).
+for _name, _cls in FILTER_CONFIGS.items():
+    register("filter", _name, params=describe(_cls), description=summary(_cls))(lambda _name=_name: _name)

@@ -20,9 +20,10 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, field_validator
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
 
-from navlab.sim.errors import NavlabError
+from navlab.sim.errors import ConfigError, NavlabError
+from navlab.sim.filter_configs import FILTER_CONFIGS, filter_config
 
 MAX_FILE_BYTES = 1_000_000
 CONFIG = "config.toml"
@@ -64,10 +65,27 @@ class NetworkSpec(BaseModel):
 
 
 class FilterSpec(BaseModel):
+    """One inference-time filter: a built-in's params are its config's fields, checked here (a plugin's
+    own filter is checked by name in `components.check_names`)."""
+
     model_config = ConfigDict(extra="forbid")
 
-    name: str
-    params: dict[str, float] = Field(default_factory=dict)
+    name: str = Field(description=f"a built-in ({', '.join(FILTER_CONFIGS)}) or a plugin's filter")
+    params: dict[str, float] = Field(default_factory=dict, description="overrides of the filter's defaults")
+
+    @field_validator("params", mode="before")
+    @classmethod
+    def _params_of_the_filter(cls, v: Any, info: ValidationInfo) -> Any:
+        name = info.data.get("name")
+        if name in FILTER_CONFIGS:
+            if not isinstance(v, dict):
+                raise ValueError(f"params of filter {name!r} must be a table of parameter = number, e.g. "
+                                 "{half_angle = 0.4}")
+            try:
+                filter_config(name, v)
+            except ConfigError as exc:
+                raise ValueError(str(exc)) from None
+        return v
 
 
 class ExperimentConfig(BaseModel):

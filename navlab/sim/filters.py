@@ -5,51 +5,24 @@ without touching its weights, so it is reported beside, not inside, a paradigm's
 filter reads only what it declares; the collision-cone filter reads the 64 LiDAR values of the
 observation and the emitted command, nothing else.
 
-Registry: ``FILTERS`` maps a name to (factory, default config); :func:`load_filter` raises an error
-listing the valid names for an unknown one.
+The names and configs (their fields are the parameters, with ranges) live in the JAX-free
+`navlab.sim.filter_configs`, so the lab can check a workspace's filters in its server process.
+Registry: ``FILTERS`` maps each of those names to (factory, default config); :func:`load_filter`
+builds one from a name and a params dict, with an error naming the valid names or parameters.
 """
 
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Callable, NamedTuple
 
 import jax
 import jax.numpy as jnp
 
+from navlab.sim.filter_configs import FILTER_CONFIGS, CollisionConeConfig, filter_config
 from navlab.sim.nets import LIDAR_RANGE_M, LIDAR_SLICE, N_BEAMS, clip_command
-from navlab.sim.errors import ConfigError
 
 PolicyFn = Callable[[Any, jax.Array], jax.Array]
-
-
-@dataclasses.dataclass(frozen=True)
-class CollisionConeConfig:
-    """Collision-cone velocity filter.
-
-    half_angle: beams within ±half_angle (rad) of the planar velocity's direction form the cone;
-    robot_radius + margin (m) is subtracted from the nearest range in the cone to get the free
-    distance d; max_decel (m/s², the deceleration cap) and reaction_time (s) set the largest speed
-    from which the robot can still stop within d: v_max = a (−t_r + sqrt(t_r² + 2 d / a)).
-    """
-
-    half_angle: float = math.radians(30.0)
-    robot_radius: float = 0.3
-    margin: float = 0.1
-    max_decel: float = 1.0
-    reaction_time: float = 0.02
-
-    def validate(self) -> "CollisionConeConfig":
-        """Raise :class:`ConfigError` on an out-of-range value; return self."""
-        if not 0.0 < self.half_angle <= math.pi:
-            raise ConfigError(f"half_angle {self.half_angle!r} must be in (0, π] radians")
-        if self.max_decel <= 0:
-            raise ConfigError(f"max_decel {self.max_decel!r} (the deceleration cap) must be positive, in m/s²")
-        if self.robot_radius < 0 or self.margin < 0 or self.reaction_time < 0:
-            raise ConfigError(f"robot_radius {self.robot_radius}, margin {self.margin} and reaction_time "
-                              f"{self.reaction_time} must be non-negative")
-        return self
 
 
 def beam_angles() -> jax.Array:
@@ -104,20 +77,24 @@ class PolicyFilter(NamedTuple):
         return lambda params, obs: self.apply(obs, policy_fn(params, obs))
 
 
-def make_collision_cone_filter(config: CollisionConeConfig = CollisionConeConfig()) -> PolicyFilter:
-    """The collision-cone velocity filter with a deceleration cap (validated config)."""
-    config.validate()
-    return PolicyFilter("collision_cone", config, lambda obs, cmd: collision_cone_filter(obs, cmd, config))
+def make_collision_cone_filter(config: CollisionConeConfig | None = None) -> PolicyFilter:
+    """The collision-cone velocity filter with a deceleration cap (validated config; default if None)."""
+    config = (config or CollisionConeConfig()).validate()
+    return PolicyFilter("collision-cone", config, lambda obs, cmd: collision_cone_filter(obs, cmd, config))
 
 
+_FACTORIES: dict[type, Callable[..., PolicyFilter]] = {CollisionConeConfig: make_collision_cone_filter}
+# Built from the JAX-free registry, so a name there without a factory here fails at import, not at evaluation.
 FILTERS: dict[str, tuple[Callable[..., PolicyFilter], Any]] = {
-    "collision_cone": (make_collision_cone_filter, CollisionConeConfig()),
-}
+    name: (_FACTORIES[cls], cls()) for name, cls in FILTER_CONFIGS.items()}
 
 
-def load_filter(name: str, config: Any = None) -> PolicyFilter:
-    """Build the registered filter ``name`` (with its default config unless one is given)."""
-    if name not in FILTERS:
-        raise ConfigError(f"filter {name!r} is unknown; registered filters: {sorted(FILTERS)}")
-    factory, default = FILTERS[name]
-    return factory(default if config is None else config)
+def load_filter(name: str, params: dict[str, Any] | Any = None) -> PolicyFilter:
+    """Build the registered filter ``name`` from a params dict (over its defaults) or a config object.
+
+    An unknown name or parameter, or a value out of range, raises ConfigError naming the valid ones.
+    """
+    given = dataclasses.is_dataclass(params)
+    config = filter_config(name, None if given else params)  # also refuses an unknown name
+    factory, _ = FILTERS[name]
+    return factory(params if given else config)

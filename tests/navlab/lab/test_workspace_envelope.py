@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import os
+import re
 
 import pytest
 
@@ -45,6 +46,50 @@ def test_invalid_config_change_writes_nothing(ws):
     with pytest.raises(WorkspaceError, match="history"):
         ws.set_config("pil-b1", {"network.history": 5})
     assert ws.content_hash("pil-b1") == before
+
+
+CONE = [{"name": "collision-cone", "params": {"half_angle": 0.4, "max_decel": 2}}]
+
+
+def test_a_collision_cone_filter_is_a_free_choice_with_the_configs_fields(ws):
+    config = ws.set_config("pil-b1", {"filters": CONE})
+    assert [(f.name, f.params) for f in config.filters] == [("collision-cone", {"half_angle": 0.4, "max_decel": 2.0})]
+    assert ws.config("pil-b1").filters == config.filters  # written, read back the same
+    assert [d.key for d in ws.diff("pil-b1")] == ["filters"]
+    assert envelope(ws).passed
+
+
+@pytest.mark.parametrize("params, fragment", [
+    ({"cone_deg": 30}, "has no parameter 'cone_deg'"),         # the old, typed-twice names
+    ({"decel": 1.0}, "has no parameter 'decel'"),
+    ({"half_angle": "wide"}, "must be a finite number"),
+    ({"margin": True}, "must be a finite number"),
+    ({"half_angle": 4.0}, r"half_angle 4.0 must be in \(0, 3.14159\]"),
+    ({"max_decel": 0}, r"max_decel 0.0 must be in \(0, ∞\)"),
+    ({"robot_radius": -0.1}, r"robot_radius -0.1 must be in \[0, 10\]"),
+])
+def test_a_bad_filter_parameter_is_refused_naming_the_valid_ones_and_writes_nothing(ws, params, fragment):
+    before = ws.content_hash("pil-b1")
+    with pytest.raises(WorkspaceError) as info:
+        ws.set_config("pil-b1", {"filters": [{"name": "collision-cone", "params": params}]})
+    message = str(info.value)
+    assert re.search(fragment, message), message
+    for name in ("half_angle", "robot_radius", "margin", "max_decel", "reaction_time"):
+        assert name in message  # the valid parameters, each with its range
+    assert "in (0, 3.14159]" in message and "nothing was written" in message
+    assert ws.content_hash("pil-b1") == before
+
+
+def test_the_registry_lists_the_filter_with_the_configs_fields():
+    import dataclasses
+
+    from navlab.lab import components
+    from navlab.sim.filter_configs import FILTER_CONFIGS
+
+    entries = {c.name: c for c in components.listing("filter") if c.source == "navlab"}
+    assert set(entries) == set(FILTER_CONFIGS) == {"collision-cone"}
+    for name, cls in FILTER_CONFIGS.items():
+        assert list(entries[name].params) == [f.name for f in dataclasses.fields(cls)]
 
 
 def test_data_noise_and_history_are_free_choices(ws):

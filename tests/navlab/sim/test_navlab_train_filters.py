@@ -74,12 +74,38 @@ def test_reads_only_lidar_and_command():
 
 
 def test_wraps_policy_fn_and_registry():
-    f = filters.load_filter("collision_cone")
+    f = filters.load_filter("collision-cone")
+    assert f.name == "collision-cone" and f.config == filters.CollisionConeConfig()
     policy = f.wrap(lambda params, obs: jnp.tile(params, (obs.shape[0], 1)))
     obs = jnp.ones((2, 75)).at[:, 2].set(0.0)  # touching obstacle ahead
     out = jax.jit(policy)(jnp.array([1.0, 0.0, 0.5]), obs)
     np.testing.assert_allclose(np.asarray(out), [[0.0, 0.0, 0.5]] * 2, atol=1e-6)
-    with pytest.raises(ConfigError, match="collision_cone"):
+    with pytest.raises(ConfigError, match="registered filters: collision-cone"):
         filters.load_filter("magic")
+    with pytest.raises(ConfigError, match="registered filters: collision-cone"):
+        filters.load_filter("collision_cone")  # one name: the hyphenated one, as in the component registry
     with pytest.raises(ConfigError, match="max_decel"):
         filters.make_collision_cone_filter(filters.CollisionConeConfig(max_decel=0.0))
+
+
+def test_params_are_the_configs_fields():
+    """A workspace's params dict is the config's fields over the defaults; anything else is refused."""
+    f = filters.load_filter("collision-cone", {"half_angle": 0.2, "max_decel": 3})
+    assert f.config == filters.CollisionConeConfig(half_angle=0.2, max_decel=3.0)
+    assert filters.FILTERS["collision-cone"][1] == filters.CollisionConeConfig()
+    with pytest.raises(ConfigError, match="no parameter 'cone_deg'; its parameters are half_angle: .*rad, in"):
+        filters.load_filter("collision-cone", {"cone_deg": 30.0})
+    with pytest.raises(ConfigError, match=r"half_angle 0.0 must be in \(0, 3.14159\]"):
+        filters.load_filter("collision-cone", {"half_angle": 0.0})
+    with pytest.raises(ConfigError, match="must be a finite number"):
+        filters.load_filter("collision-cone", {"margin": float("nan")})
+
+
+def test_filter_configs_import_no_jax():
+    """The lab's server process checks filter params with this module, so it must not pull in JAX."""
+    import subprocess
+    import sys
+
+    code = "import sys, navlab.sim.filter_configs; print(sorted(m for m in ('jax', 'jaxlib') if m in sys.modules))"
+    done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr
