@@ -1,4 +1,4 @@
-"""Inference-time filters: wrappers around a ``policy_fn(params, obs [B, 75]) -> command [B, 3]``.
+"""Inference-time filters: wrappers around a ``policy_fn(params, obs [..., 75]) -> command [..., 3]``.
 
 A filter is its own class of result (docs/architecture.md §8): it changes what a trained policy emits
 without touching its weights, so it is reported beside, not inside, a paradigm's numbers. Each
@@ -38,11 +38,12 @@ def stopping_speed(free_dist: jax.Array, config: CollisionConeConfig) -> jax.Arr
 
 
 def cone_free_distance(lidar: jax.Array, heading: jax.Array, config: CollisionConeConfig) -> jax.Array:
-    """Free distance [B] (m) along ``heading`` [B] (rad): nearest range in the cone − radius − margin.
+    """Free distance [...] (m) along ``heading`` [...] (rad): nearest range in the cone − radius − margin.
 
-    lidar: [B, 64] normalised ranges in [0, 1].
+    lidar: [..., 64] normalised ranges in [0, 1]; any leading shape, since the evaluation calls a
+    policy on one observation [75] (under vmap) as well as on batches [B, 75].
     """
-    diff = beam_angles()[None, :] - heading[:, None]
+    diff = beam_angles() - heading[..., None]
     ang = jnp.abs(jnp.arctan2(jnp.sin(diff), jnp.cos(diff)))
     ranges = lidar * LIDAR_RANGE_M
     nearest = jnp.min(jnp.where(ang <= config.half_angle, ranges, LIDAR_RANGE_M), axis=-1)
@@ -50,7 +51,7 @@ def cone_free_distance(lidar: jax.Array, heading: jax.Array, config: CollisionCo
 
 
 def collision_cone_filter(obs: jax.Array, command: jax.Array, config: CollisionConeConfig) -> jax.Array:
-    """Scale the planar velocity of command [B, 3] so the robot can stop before the cone's obstacle.
+    """Scale the planar velocity of command [..., 3] so the robot can stop before the cone's obstacle.
 
     Reads only obs[:, 2:66] (LiDAR) and the command. The planar velocity (vx, vy) is multiplied by
     f = min(1, v_max / ‖(vx, vy)‖) ∈ [0, 1], so its direction is kept and no speed component grows;
@@ -73,7 +74,7 @@ class PolicyFilter(NamedTuple):
     apply: Callable[[jax.Array, jax.Array], jax.Array]
 
     def wrap(self, policy_fn: PolicyFn) -> PolicyFn:
-        """filtered(params, obs [B, 75]) = apply(obs, policy_fn(params, obs)) -> [B, 3]."""
+        """filtered(params, obs [..., 75]) = apply(obs, policy_fn(params, obs)) -> [..., 3]."""
         return lambda params, obs: self.apply(obs, policy_fn(params, obs))
 
 

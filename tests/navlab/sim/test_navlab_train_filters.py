@@ -109,3 +109,13 @@ def test_filter_configs_import_no_jax():
     code = "import sys, navlab.sim.filter_configs; print(sorted(m for m in ('jax', 'jaxlib') if m in sys.modules))"
     done = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60)
     assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr
+
+
+def test_one_observation_as_the_evaluation_passes_it():
+    """The evaluation calls a policy on one observation [75] (vmapped); the filter gives each row's answer."""
+    obs, cmd = _random_case(3, n=4)
+    batch = np.asarray(FILTER(obs, cmd, CFG))
+    one = np.stack([np.asarray(FILTER(obs[i], cmd[i], CFG)) for i in range(4)])
+    vmapped = np.asarray(jax.vmap(lambda o, c: filters.collision_cone_filter(o, c, CFG))(obs, cmd))
+    np.testing.assert_allclose(one, batch, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(vmapped, batch, rtol=1e-6, atol=1e-7)
