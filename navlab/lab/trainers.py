@@ -112,8 +112,8 @@ def make_policy(exp: ExperimentConfig, cfg):
     if exp.filters:
         from navlab.sim.filters import load_filter
 
-        for spec in exp.filters:
-            policy = load_filter(spec.name, spec.params or None).wrap(policy)
+        for spec in exp.filters:  # params are the filter config's fields, already checked by FilterSpec
+            policy = load_filter(spec.name, spec.params).wrap(policy)
     return policy
 
 

@@ -93,6 +93,28 @@ async def test_workspace_to_launch(lab, era):
     assert relaunched["state"] == "queued"
 
 
+async def test_a_filter_is_set_by_its_one_name_and_a_bad_parameter_is_refused(lab):
+    R, card = await with_workspace(lab)
+    before = (await R.ok("experiment-builder", "nav_workspace_get", card_id=card))["content_hash"]
+    filters = [{"name": "collision-cone", "params": {"cone_deg": 30, "decel": 1.0}}]  # not the config's fields
+    text = await R.refused("experiment-builder", "nav_config_set", "has no parameter 'cone_deg'", card_id=card,
+                           changes={"filters": filters})
+    assert "half_angle: half-angle of the cone around the heading (rad, in (0, 3.14159]" in text
+    assert "max_decel: deceleration cap (m/s², in (0, ∞)" in text and "nothing was written" in text
+    await R.refused("experiment-builder", "nav_config_set", "half_angle 9.0 must be in (0, 3.14159]", card_id=card,
+                    changes={"filters": [{"name": "collision-cone", "params": {"half_angle": 9}}]})
+    await R.refused("experiment-builder", "nav_config_set", "unknown filter 'collision_cone'; registered: "
+                    "collision-cone", card_id=card, changes={"filters": [{"name": "collision_cone"}]})
+    assert (await R.ok("experiment-builder", "nav_workspace_get", card_id=card))["content_hash"] == before
+    listed = (await R.ok("experiment-builder", "nav_components", kind="filter"))["result"]
+    assert [(c["name"], list(c["params"])) for c in listed] == [
+        ("collision-cone", ["half_angle", "robot_radius", "margin", "max_decel", "reaction_time"])]
+    cone = [{"name": "collision-cone", "params": {"half_angle": 0.4, "max_decel": 2.0}}]
+    config = await R.ok("experiment-builder", "nav_config_set", card_id=card, changes={"filters": cone})
+    assert config["filters"] == cone
+    assert (await R.ok("code-reviewer", "nav_envelope_check", card_id=card))["passed"]
+
+
 @pytest.mark.parametrize("era", ERAS)
 async def test_bad_input_is_refused_and_changes_nothing(lab, era):
     lab.mkdir(parents=True)

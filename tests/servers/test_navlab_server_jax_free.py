@@ -12,7 +12,7 @@ from pathlib import Path
 from navlab.lab.processes import child_env
 
 
-def test_envelope_review_and_launch_leave_jax_out_of_the_server_process(tmp_path):
+def test_filters_envelope_review_and_launch_leave_jax_out_of_the_server_process(tmp_path):
     done = subprocess.run([sys.executable, "-m", "tests.servers.jax_free_probe", str(tmp_path / "lab")],
                           capture_output=True, text=True, timeout=300, cwd=tmp_path, env=child_env())
     assert done.returncode == 0, done.stderr[-3000:]
@@ -20,6 +20,7 @@ def test_envelope_review_and_launch_leave_jax_out_of_the_server_process(tmp_path
     assert report["after_import"] == [] and report["after_review_and_launch"] == [], report
     assert report["envelope_passed"] and report["eval_hash_check"], report
     assert report["jobs"] == ["generate-data", "train", "evaluate"]
+    assert report["filter_refused"] and report["filters_set"], report
 
 
 HASH = "import sys; from navlab.sim.sweep import EvalConfig, eval_hash; print(eval_hash(EvalConfig(body=sys.argv[1])))"
