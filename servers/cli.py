@@ -10,6 +10,7 @@ import tempfile
 from collections.abc import Sequence
 from pathlib import Path
 
+from navlab.lab.anchors import STREAMS
 from navlab.lab.jobs.worker import add_worker_arguments
 from navlab.sim.cli_style import ArgumentParser
 from navlab.sim.locomotion.options import (REPORT_DESCRIPTION, TRAIN_DESCRIPTION, add_report_arguments,
@@ -324,7 +325,8 @@ def parser() -> argparse.ArgumentParser:
     loop = command(sub, "loop", "a scripted headless run of the research loop, every role over MCP",
                    "A scripted headless run of the research loop: every role is an MCP client of `nodrift serve` "
                    "subprocesses, with job workers; prints the cards, kkanbu consults and refusals it saw.")
-    loop.add_argument("--stream", default="pil-control", help="the paradigm stream whose anchor the cards start from")
+    loop.add_argument("--stream", default="pil-control", choices=list(STREAMS),
+                      help="the paradigm stream whose anchor the cards start from")
     loop.add_argument("--batches", type=int, default=1, metavar="N", help="batches of cards to run")
     loop.add_argument("--arm", help=ARM_HELP)
     loop.add_argument("--scale", choices=["tiny", "small", "paper"], default="small",

@@ -58,6 +58,8 @@ AXES: dict[str, list[tuple[str, Any, str]]] = {
     "iql": [("trainer.expectile", 0.9, "a more optimistic value"), ("trainer.beta", 1.0, "softer AWR weights")],
     "ppo": [("trainer.entropy_coef", 0.01, "more exploration"), ("reward.smoothness", -0.5, "gentler smoothing")],
     "ppo-privileged": [("trainer.entropy_coef", 0.01, "more exploration")],
+    "dagger": [("trainer.beta_decay", 0.75, "the student takes over later: more expert-driven corrections"),
+               ("trainer.rounds", 4, "more rounds of on-policy states relabelled by the expert")],
 }
 DIAGNOSTIC_EPISODES = {"tiny": 2, "small": 10, "paper": 50}
 DIAGNOSTIC_KEYWORDS = [("failure", "failure modes per density"), ("action", "the action distribution"),

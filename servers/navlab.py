@@ -153,7 +153,8 @@ def build(config: ServerConfig) -> NodriftServer:
 
     @server.tool(read_only=True)
     async def nav_anchors(scale: Literal["paper", "small", "tiny"] = "paper") -> list[AnchorInfo]:
-        """The five paradigm streams and their anchor configurations."""
+        """Every paradigm stream (PIL control, PIL trajectory, IQL, PPO, privileged PPO, DAgger) and its anchor
+        configuration at the scale asked."""
         return [AnchorInfo(stream=s, scale=scale, config=anchor_config(s, scale)) for s in STREAMS]
 
     # -- envelope and review ---------------------------------------------------------------------

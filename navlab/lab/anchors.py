@@ -1,4 +1,4 @@
-"""The five paradigm streams and their anchor configurations (the parent of every first card).
+"""The paradigm streams and their anchor configurations (the parent of every first card).
 
 Each stream has a paper-scale anchor (docs/architecture.md §8; the paper's appendix B), a small one that
 trains in minutes on a CPU, and a tiny one for tests (seconds of training; the evaluation sweep is
@@ -8,15 +8,9 @@ the pinned one at every scale). A workspace's parent names one as ``anchor:<stre
 
 from __future__ import annotations
 
-from navlab.lab.workspace import DatasetSpec, ExperimentConfig, WorkspaceError
+from navlab.lab.workspace import PARADIGMS, WITH_DATASET, DatasetSpec, ExperimentConfig, WorkspaceError
 
-STREAMS = {
-    "pil-control": "pil-control",
-    "pil-trajectory": "pil-trajectory",
-    "iql": "iql",
-    "ppo": "ppo",
-    "ppo-privileged": "ppo-privileged",
-}
+STREAMS = {paradigm: paradigm for paradigm in PARADIGMS}  # stream -> its paradigm (one stream each)
 SCALES = ("paper", "small", "tiny")
 TRANSITIONS = {"paper": 8_650_000, "small": 60_000, "tiny": 10_000}
 
@@ -37,6 +31,17 @@ _TRAINER = {
     ("ppo", "small"): {"total_steps": 400_000, "num_envs": 64},
     ("ppo-privileged", "paper"): {"total_steps": 500_000_000, "num_envs": 512},
     ("ppo-privileged", "small"): {"total_steps": 400_000, "num_envs": 64},
+    # DAgger (privileged-teacher distillation): BC on the expert's demonstrations, then rounds in
+    # which the β-mixture of expert and student drives the privileged env and the expert (A* + Pure
+    # Pursuit, privileged) labels every state the student visits; `steps` is each round's BC fit.
+    # Paper scale follows PIL control's appendix-B network and batch; the appendix has no DAgger
+    # table, so rounds and β follow Ross et al. (β0 1, halving). Small trains in ~half a minute on
+    # 2 CPU cores.
+    ("dagger", "paper"): {"steps": 100_000, "batch_size": 512, "rounds": 5, "episodes_per_round": 512},
+    ("dagger", "small"): {"steps": 600, "batch_size": 256, "warmup_steps": 100, "rounds": 2,
+                          "episodes_per_round": 16},
+    ("dagger", "tiny"): {"steps": 100, "batch_size": 128, "warmup_steps": 10, "rounds": 1,
+                         "episodes_per_round": 4},
 }
 
 
@@ -61,7 +66,7 @@ def parse_anchor(ref: str) -> tuple[str, str]:
 def anchor_config(stream: str, scale: str = "paper") -> ExperimentConfig:
     """The anchor configuration of `stream` at `scale` ('paper', 'small' or 'tiny')."""
     stream, scale = parse_anchor(f"anchor:{stream}@{scale}")
-    offline = STREAMS[stream] in ("pil-control", "pil-trajectory", "iql")
+    offline = STREAMS[stream] in WITH_DATASET
     transitions = TRANSITIONS[scale]
     return ExperimentConfig(
         stream=stream,

@@ -14,7 +14,7 @@ from pathlib import Path
 from pydantic import BaseModel
 
 from navlab.lab import components
-from navlab.lab.workspace import ExperimentConfig
+from navlab.lab.workspace import WITH_DATASET, ExperimentConfig
 
 CORE_MLP = [512, 256, 128]
 TRAIN_DENSITY = 0.04
@@ -96,8 +96,7 @@ def check(config: ExperimentConfig, *, workspace: Path | None, anchor: Experimen
     add("core_mlp", config.network.hidden == CORE_MLP,
         "core MLP (512, 256, 128)", f"core MLP must be {CORE_MLP}, got {config.network.hidden}")
     ratio = config.dataset.transitions / max(anchor.dataset.transitions, 1)
-    offline = config.paradigm in ("pil-control", "pil-trajectory", "iql")
-    add("dataset_order_of_magnitude", not offline or 10 ** -0.5 <= ratio <= 10 ** 0.5,
+    add("dataset_order_of_magnitude", config.paradigm not in WITH_DATASET or 10 ** -0.5 <= ratio <= 10 ** 0.5,
         f"{config.dataset.transitions} transitions, {ratio:.2f}x the anchor's",
         f"{config.dataset.transitions} transitions is {ratio:.2f}x the anchor's {anchor.dataset.transitions}; keep "
         "within a factor of ~3.2 (the same order of magnitude)")

@@ -14,9 +14,9 @@ from pathlib import Path
 
 import numpy as np
 
-from navlab.lab.trainers import (ONLINE, load_policy, offline_data, online_env_config, policy_spec, trainer_config,
+from navlab.lab.trainers import (load_policy, offline_data, online_env_config, policy_spec, trainer_config,
                                  trainer_module)
-from navlab.lab.workspace import ExperimentConfig
+from navlab.lab.workspace import ONLINE, ExperimentConfig
 
 
 def generate_data(ctx) -> dict:
@@ -55,6 +55,8 @@ def train(ctx) -> dict:
     if ctx.spec.get("workspace"):
         components.load_plugins(Path(ctx.spec["workspace"]), ctx.spec.get("card_id") or "workspace")
     cfg = trainer_config(exp)
+    if exp.paradigm == "dagger":
+        return _train_dagger(ctx, exp, cfg, seed)
     if exp.paradigm in ONLINE:  # no dataset: the trainer rolls out the environment itself
         trainer = trainer_module(exp.paradigm).make_trainer(cfg, env_config=online_env_config(exp))
     else:
@@ -73,6 +75,42 @@ def train(ctx) -> dict:
     path = ctx.run_dir / "policy.npz"
     metrics = {"steps": result.steps, "best_step": result.best_step, "best_val_loss": result.best_val_loss,
                "stop_reason": result.stop_reason, "wall_s": result.wall_s}
+    digest = save_checkpoint(path, result.params, kind=exp.paradigm, network=policy_spec(exp, cfg), config=cfg,
+                             metrics=metrics)
+    ctx.artefact(path, "policy")
+    return {"checkpoint": str(path), "checkpoint_hash": digest, **metrics}
+
+
+def _train_dagger(ctx, exp: ExperimentConfig, cfg, seed: int) -> dict:
+    """DAgger: BC on the data job's expert demonstrations, then ``cfg.rounds`` rounds of β-mixture
+    rollouts on the card's (privileged) training env, relabelled by the expert and aggregated."""
+    import time
+
+    import jax
+
+    from navlab.sim.checkpoints import save_checkpoint
+    from navlab.sim.datasets import load_dataset
+    from navlab.sim.train.dagger import run_dagger
+
+    data = offline_data(exp, load_dataset(ctx.result_of(ctx.spec["data_job"])["dataset_dir"]))
+
+    def progress(record) -> None:
+        done = record["round"] + 2  # the initial fit, then one per round
+        ctx.progress(done / (cfg.rounds + 1),
+                     f"round {record['round']}/{cfg.rounds} rows {record['rows_total']}"
+                     + (f" val {record['val_loss']:.4g}" if record["val_loss"] is not None else "")
+                     + (f" rollout success {record['rollout_success']:.2f}" if record["rollout_success"] is not None
+                        else ""))
+
+    start = time.perf_counter()
+    env_config = online_env_config(exp)
+    result = run_dagger(cfg, data, jax.random.PRNGKey(seed), progress, env_config=env_config,
+                        max_steps=env_config.episode_steps)
+    path = ctx.run_dir / "policy.npz"
+    last = result.rounds[-1]
+    metrics = {"rounds": result.rounds,
+               "rows_total": last["rows_total"], "best_val_loss": last["val_loss"], "stop_reason": "completed",
+               "wall_s": time.perf_counter() - start}
     digest = save_checkpoint(path, result.params, kind=exp.paradigm, network=policy_spec(exp, cfg), config=cfg,
                              metrics=metrics)
     ctx.artefact(path, "policy")

@@ -4,7 +4,7 @@ This is what navlab's MCP tools call (one method each). Launch rules:
 
 - `launch(card)`: the workspace has a valid approval and passes the envelope, and the card is in
   planning. The card is frozen (planning becomes immutable) before the first job; then data
-  (offline paradigms, reused when an identical dataset exists) -> train seed 1 -> evaluate seed 1.
+  (paradigms that start from demonstrations, reused when an identical dataset exists) -> train seed 1 -> evaluate seed 1.
   The evaluation job writes its results into the card with provenance.
 - `launch_replicates(card)`: the remaining planned seeds, refused until seed 1 is evaluated, and
   refused if it *cratered* unless overridden by the operator. A seed *craters* when its composite
@@ -34,9 +34,8 @@ from navlab.lab.processes import run_python_check
 from navlab.sim.sweep import eval_hash
 from navlab.lab.review import ApprovalStatus, Review, ReviewBook
 from navlab.lab.toolkit import Toolkit
-from navlab.lab.workspace import ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
+from navlab.lab.workspace import WITH_DATASET, ExperimentConfig, WorkspaceError, WorkspaceInfo, Workspaces
 
-OFFLINE = ("pil-control", "pil-trajectory", "iql")
 CRATER_FRACTION = 0.5
 CRATER_FLOOR = 5.0
 
@@ -172,7 +171,7 @@ class NavLab:
     # -- launching -----------------------------------------------------------------------------------
 
     def _dataset_job(self, card_id: str, config: ExperimentConfig) -> str | None:
-        if config.paradigm not in OFFLINE:
+        if config.paradigm not in WITH_DATASET:
             return None
         spec = {**config.dataset.model_dump(), "body": config.body}  # demonstrations on the card's body
         key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]

@@ -7,6 +7,8 @@ networks (actor 2 x 256, critics 3 x 256) and learns from the appendix-B reward,
 dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
 ``ppo-privileged``) need no dataset: their ``trainer`` keys are PPOConfig fields (``total_steps``
 counts environment steps, ``num_envs``), ``network`` sets the actor and ``reward`` the term scales.
+DAgger's ``trainer`` keys are DAggerConfig fields (``rounds``, ``beta0``, ``beta_decay``,
+``episodes_per_round``, ``warm_start``) and, for the rest, its BC student's keys as in PIL control.
 
 Imports of `navlab.sim` sit inside the functions: they run in job processes (and the lab's server
 processes import this module without JAX).
@@ -20,12 +22,12 @@ from typing import Any
 
 import numpy as np
 
-from navlab.lab.workspace import ExperimentConfig
+from navlab.lab.workspace import ONLINE, PARADIGMS, ExperimentConfig
 from navlab.sim.errors import NavlabError
 
 TRAINERS = {"pil-control": "navlab.sim.train.bc", "pil-trajectory": "navlab.sim.train.trajectory", "iql": "navlab.sim.train.iql",
-            "ppo": "navlab.sim.train.ppo", "ppo-privileged": "navlab.sim.train.ppo"}
-ONLINE = ("ppo", "ppo-privileged")
+            "ppo": "navlab.sim.train.ppo", "ppo-privileged": "navlab.sim.train.ppo", "dagger": "navlab.sim.train.dagger"}
+assert set(TRAINERS) == set(PARADIGMS), "every paradigm of navlab.lab.workspace.PARADIGMS needs a trainer here"
 LOOP_KEYS = {"steps": "total_steps", "steps_per_chunk": "steps_per_chunk", "patience": "patience"}
 
 
@@ -74,9 +76,25 @@ def trainer_config(exp: ExperimentConfig):
     """The paradigm's default config with the workspace's overrides applied (unknown keys refused)."""
     if exp.paradigm in ONLINE:
         return online_trainer_config(exp)
-    module = trainer_module(exp.paradigm)
-    cfg = module.default_config()
-    overrides = dict(exp.trainer)
+    if exp.paradigm == "dagger":
+        return dagger_trainer_config(exp)
+    return _supervised_config(exp, trainer_module(exp.paradigm).default_config(), dict(exp.trainer), [])
+
+
+def dagger_trainer_config(exp: ExperimentConfig):
+    """DAgger's config: its own fields (rounds, β schedule, episodes per round, warm start) from the
+    ``trainer`` table, every other key and ``network`` set its BC student as for PIL control."""
+    from navlab.sim.train import bc, dagger
+
+    own = sorted(f.name for f in dataclasses.fields(dagger.DAggerConfig) if f.name != "bc")
+    student = _supervised_config(exp, bc.default_config(), {k: v for k, v in exp.trainer.items() if k not in own},
+                                 own)
+    return _override(dagger.default_config(), {k: v for k, v in exp.trainer.items() if k in own},
+                     {"bc": student}, exp.paradigm, []).validate()
+
+
+def _supervised_config(exp: ExperimentConfig, cfg, overrides: dict[str, Any], extra_valid: list[str]):
+    """A supervised trainer's config (BC, trajectory, IQL): loop keys, network, then field overrides."""
     loop = cfg.loop
     for key, field in LOOP_KEYS.items():
         if key in overrides:
@@ -89,12 +107,14 @@ def trainer_config(exp: ExperimentConfig):
                                                  encoder=exp.network.encoder, history=exp.network.history,
                                                  head=cfg.network.head if exp.paradigm == "pil-trajectory"
                                                  else exp.network.head)
-    return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS))
+    return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS) + extra_valid)
 
 
 def policy_spec(exp: ExperimentConfig, cfg):
     if exp.paradigm in ONLINE:
         return cfg.policy
+    if exp.paradigm == "dagger":
+        return cfg.bc.network
     return cfg.networks.actor if exp.paradigm == "iql" else cfg.network
 
 
@@ -107,6 +127,8 @@ def make_policy(exp: ExperimentConfig, cfg):
         policy = module.make_policy_fn(cfg.networks.actor)
     elif exp.paradigm in ONLINE:
         policy = module.make_policy_fn(cfg.policy)
+    elif exp.paradigm == "dagger":  # the student is a BC network
+        policy = trainer_module("pil-control").make_policy_fn(cfg.bc.network, cfg.bc.categorical_mode)
     else:
         policy = module.make_policy_fn(cfg.network, cfg.categorical_mode)
     if exp.filters:
@@ -132,7 +154,8 @@ def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str
         from navlab.sim.train.iql import from_expert_dataset
 
         return from_expert_dataset(data)
-    keys = {"pil-control": ["obs", "action"], "pil-trajectory": ["obs", "waypoints"]}[exp.paradigm]
+    keys = {"pil-control": ["obs", "action"], "dagger": ["obs", "action"],
+            "pil-trajectory": ["obs", "waypoints"]}[exp.paradigm]
     return {k: data[k] for k in keys}
 
 

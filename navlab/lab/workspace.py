@@ -28,7 +28,14 @@ MAX_FILE_BYTES = 1_000_000
 CONFIG = "config.toml"
 PARENT = "parent.json"
 ID_PATTERN = re.compile(r"^[A-Za-z0-9][A-Za-z0-9._-]{0,63}$")
-Paradigm = Literal["pil-control", "pil-trajectory", "iql", "ppo", "ppo-privileged"]
+# The one list of paradigms (each is also a stream with an anchor, `navlab.lab.anchors`); every other
+# list (trainers, anchors, launch rules, tools) derives from these. WITH_DATASET paradigms start from
+# expert demonstrations (a generate-data job): the offline ones, and DAgger, whose initial student is
+# BC on them. ONLINE ones roll out the environment themselves and need none.
+PARADIGMS = ("pil-control", "pil-trajectory", "iql", "ppo", "ppo-privileged", "dagger")
+WITH_DATASET = ("pil-control", "pil-trajectory", "iql", "dagger")
+ONLINE = ("ppo", "ppo-privileged")
+Paradigm = Literal[PARADIGMS]  # type: ignore[valid-type]  # Literal of the tuple's members
 
 
 class WorkspaceError(NavlabError):

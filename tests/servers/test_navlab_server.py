@@ -167,3 +167,25 @@ async def test_card_verify_cross_checks_the_launch_recorded_in_navlab(lab):
         report = (await client.call_tool("card_verify", {"card_id": card})).structured_content
     assert not report["ok"]
     assert [p["problem"] for p in report["problems"]] == ["anchor_mismatch"] and job_id in report["problems"][0]["detail"]
+
+
+async def test_dagger_stream_over_mcp(lab):
+    lab.mkdir(parents=True)
+    store = CardStore(lab / "cards.db")
+    store.create_stream({"name": "dagger", "paradigm": "DAgger"})
+    store.create_card({"stream": "dagger", "batch": 1, "title": "slower β decay", "card_id": "dagger-b1"})
+    store.write_planning("dagger-b1", **PLANNING)
+    R = Roles(lab, "auto")
+    anchors = (await R.ok("experiment-starter", "nav_anchors", scale="small"))["result"]
+    assert "dagger" in [a["stream"] for a in anchors]
+    info = await R.ok("experiment-starter", "nav_workspace_create", card_id="dagger-b1", parent="anchor:dagger@small")
+    assert info["config"]["paradigm"] == "dagger" and info["parent"] == "anchor:dagger@small"
+    await R.ok("experiment-builder", "nav_config_set", card_id="dagger-b1", changes={"trainer.beta_decay": 0.75})
+    text = await R.refused("experiment-builder", "nav_config_set", "invalid configuration", card_id="dagger-b1",
+                           changes={"paradigm": "dagr"})
+    assert "'dagger'" in text and "'pil-control'" in text  # the valid paradigms are named
+    envelope = await R.ok("code-reviewer", "nav_envelope_check", card_id="dagger-b1")
+    assert envelope["passed"], envelope
+    await R.ok("code-reviewer", "nav_review", card_id="dagger-b1", decision="approve", notes="one axis; envelope ok")
+    launched = await R.ok("maintainer", "nav_launch", card_id="dagger-b1")
+    assert [j["kind"] for j in launched["jobs"]] == ["generate-data", "train", "evaluate"]  # D_0 comes first

@@ -45,6 +45,11 @@ class DAggerConfig:
         return self
 
 
+def default_config() -> DAggerConfig:
+    """DAgger's defaults (5 rounds, β0 1 halving, 512 episodes a round) over PIL control's BC student."""
+    return DAggerConfig()
+
+
 def beta_for_round(config: DAggerConfig, round_index: int) -> float:
     """β of round r: the probability that the expert, not the student, drives a step."""
     return float(config.beta0 * config.beta_decay ** round_index)
