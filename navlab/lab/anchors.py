@@ -35,13 +35,14 @@ _TRAINER = {
     # which the β-mixture of expert and student drives the privileged env and the expert (A* + Pure
     # Pursuit, privileged) labels every state the student visits; `steps` is each round's BC fit.
     # Paper scale follows PIL control's appendix-B network and batch; the appendix has no DAgger
-    # table, so rounds and β follow Ross et al. (β0 1, halving). Small trains in ~half a minute on
-    # 2 CPU cores.
-    ("dagger", "paper"): {"steps": 100_000, "batch_size": 512, "rounds": 5, "episodes_per_round": 512},
+    # table. β0 is 0.5, not Ross et al.'s 1: the first student is already BC on D_0, so a
+    # pure-expert round would only add more expert states. Small trains in ~30 s on 2 CPU cores.
+    ("dagger", "paper"): {"steps": 100_000, "batch_size": 512, "rounds": 5, "episodes_per_round": 512,
+                          "beta0": 0.5},
     ("dagger", "small"): {"steps": 600, "batch_size": 256, "warmup_steps": 100, "rounds": 2,
-                          "episodes_per_round": 16},
+                          "episodes_per_round": 16, "beta0": 0.5},
     ("dagger", "tiny"): {"steps": 100, "batch_size": 128, "warmup_steps": 10, "rounds": 1,
-                         "episodes_per_round": 4},
+                         "episodes_per_round": 4, "beta0": 0.5},
 }
 
 

@@ -27,7 +27,7 @@ def test_dagger_anchor_resolves_and_validates(scale):
     assert exp.paradigm == "dagger" and exp.stream == "dagger"
     assert exp.dataset.transitions == anchors.TRANSITIONS[scale]  # the initial expert data D_0
     cfg = trainers.trainer_config(exp)  # a DAggerConfig over a BC student; validate() ran
-    assert cfg.rounds >= 1 and cfg.beta0 == 1.0 and cfg.bc.network.hidden == (512, 256, 128)
+    assert cfg.rounds >= 1 and 0.0 < cfg.beta0 < 1.0 and cfg.bc.network.hidden == (512, 256, 128)
     assert trainers.policy_spec(exp, cfg) == cfg.bc.network
 
 
