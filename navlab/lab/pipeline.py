@@ -109,7 +109,7 @@ def _train_dagger(ctx, exp: ExperimentConfig, cfg, seed: int) -> dict:
     path = ctx.run_dir / "policy.npz"
     last = result.rounds[-1]
     metrics = {"rounds": result.rounds,
-               "rows_total": last["rows_total"], "best_val_loss": last["val_loss"], "stop_reason": "completed",
+               "rows_total": last["rows_total"], "final_val_loss": last["val_loss"], "stop_reason": "completed",
                "wall_s": time.perf_counter() - start}
     digest = save_checkpoint(path, result.params, kind=exp.paradigm, network=policy_spec(exp, cfg), config=cfg,
                              metrics=metrics)

@@ -140,8 +140,8 @@ def make_policy(exp: ExperimentConfig, cfg):
 
 
 def online_env_config(exp: ExperimentConfig):
-    """The training environment of an online paradigm: navlab's default at density 0.04, the card's
-    body and its ``env`` overrides."""
+    """The training environment of an online paradigm (and of DAgger's rollouts): navlab's default at
+    density 0.04, the card's body and its ``env`` overrides."""
     from navlab.sim.config import default_config
 
     env = default_config().replace(body=exp.body)
