@@ -102,8 +102,6 @@ def evaluate(ctx) -> dict:
 
 
 def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoint_hash: str) -> None:
-    from cards.lab_store import open_lab_store
-
     densities = []
     for density, rates in sorted(result.per_density.items()):
         n = int(rates.get("episodes", episodes))
@@ -111,9 +109,9 @@ def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoi
         # invalid_action (a NaN command) is a failure; the card has no column for it, so it counts as timeout.
         counts["timeout"] += n - sum(counts.values())
         densities.append({"density": float(density), "episodes": n, **counts})
-    open_lab_store(ctx.lab_root).record_results(card_id, {"seed": seed, "densities": densities},
-                         provenance={"job_id": ctx.job.id, "checkpoint_hash": checkpoint_hash,
-                                     "eval_config_hash": result.eval_hash})
+    ctx.record_results(card_id, {"seed": seed, "densities": densities},
+                       provenance={"job_id": ctx.job.id, "checkpoint_hash": checkpoint_hash,
+                                   "eval_config_hash": result.eval_hash})
 
 
 def diagnose(ctx) -> dict:

@@ -15,6 +15,8 @@ import sys
 import tempfile
 from pathlib import Path
 
+from navlab.lab import sandbox
+
 PROJECT_ROOT = Path(__file__).resolve().parents[2]
 
 
@@ -32,15 +34,27 @@ def die_with_parent() -> None:
         pass
 
 
-def run_python_check(code: str, *args: str, timeout_s: float = 60.0) -> str | None:
-    """Run `python -c code *args` in a throwaway folder; None when it exits 0, else what went wrong
-    (its last stderr line), phrased to follow the file's name: "raised at import: ..."."""
+def run_python_check(code: str, *args: str, lab: Path, readable: list[Path],
+                     timeout_s: float = 60.0) -> str | None:
+    """Run `python -c code *args` jailed (see `navlab.lab.sandbox`) in a throwaway folder, the lab `lab`
+    hidden but for `readable`; None when it exits 0, else what went wrong (its last stderr line, or
+    the limit that ended it), phrased to follow the file's name: "raised at import: ..."."""
+    jailed = sandbox.require_jail("this check")
+    limits = sandbox.check_limits()
     with tempfile.TemporaryDirectory(prefix="nodrift-check-") as tmp:
+        argv = [sys.executable, "-c", code, *args]
+        if jailed:
+            sandbox.give_to_jail(Path(tmp))
+            argv = sandbox.command(argv, writable=Path(tmp), readable=readable, hide=[lab])
         try:
-            done = subprocess.run([sys.executable, "-c", code, *args], capture_output=True, text=True,
-                                  timeout=timeout_s, cwd=tmp, env=child_env(), stdin=subprocess.DEVNULL)
+            done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, cwd=tmp, env=child_env(),
+                                  stdin=subprocess.DEVNULL,
+                                  preexec_fn=sandbox.preexec(limits) if jailed else die_with_parent)
         except subprocess.TimeoutExpired:
-            return f"did not finish importing within {timeout_s:g} s"
+            return f"did not finish importing within {timeout_s:g} s (the sandbox killed it)"
+    killed = sandbox.ended_why(done.returncode, limits)
+    if killed:
+        return killed
     if done.returncode != 0:
         return "raised at import: " + (done.stderr.strip().splitlines() or ["(no output)"])[-1]
     return None

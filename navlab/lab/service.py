@@ -31,6 +31,7 @@ from navlab.sim.errors import NavlabError
 from navlab.lab.jobs import Job, JobQueue
 from navlab.lab.pins import Pins
 from navlab.lab.processes import run_python_check
+from navlab.lab.sandbox import JailError
 from navlab.sim.sweep import eval_hash
 from navlab.lab.review import ApprovalStatus, Review, ReviewBook
 from navlab.lab.toolkit import Toolkit
@@ -114,11 +115,16 @@ class NavLab:
         return config
 
     def plugin_import_problems(self, card_id: str) -> list[str]:
-        """Import each plugin in a throwaway process (never in the server); report those that raise."""
+        """Import each plugin in a jailed throwaway process (never in the server); report those that raise.
+        The jail sees the workspace, read-only, and nothing else of the lab."""
         problems = []
-        for path in sorted((self.workspaces.path(card_id) / "plugins").glob("*.py")):
+        workspace = self.workspaces.path(card_id)
+        for path in sorted((workspace / "plugins").glob("*.py")):
             code = "import runpy, sys; runpy.run_path(sys.argv[1], run_name='nodrift_plugin_check')"
-            problem = run_python_check(code, str(path))
+            try:
+                problem = run_python_check(code, str(path), lab=self.root, readable=[workspace])
+            except JailError as exc:
+                problem = f"was not imported: {exc}"
             if problem:
                 problems.append(f"{path.name} {problem}")
         return problems

@@ -28,6 +28,7 @@ import sqlstore
 from navlab.lab import components
 from navlab.sim.errors import NavlabError
 from navlab.lab.processes import run_python_check
+from navlab.lab.sandbox import JailError
 from navlab.sim.files import sha256_file
 
 NAME = re.compile(r"^[a-z][a-z0-9-]{0,47}$")
@@ -139,7 +140,7 @@ class Toolkit:
         if row is not None and row["state"] == "promoted":
             raise ToolkitError(f"toolkit diagnostic {name!r} is promoted already; propose a changed version "
                                "under a new name")
-        problem = import_problem(source, name)
+        problem = import_problem(source, name, self.root)
         if problem:
             raise ToolkitError(f"{source.name} cannot be proposed: it {problem}")
         self.dir.mkdir(parents=True, exist_ok=True)
@@ -170,11 +171,15 @@ class Toolkit:
         return path
 
 
-def import_problem(path: Path, name: str) -> str | None:
-    """Import one plugin file in a throwaway process; None when it imports and registers `name`."""
+def import_problem(path: Path, name: str, lab: Path) -> str | None:
+    """Import one plugin file in a jailed throwaway process (only the file's folder of lab `lab`
+    visible, read-only); None when it imports and registers `name`."""
     code = ("import runpy, sys; from navlab.lab import components; runpy.run_path(sys.argv[1], "
             "run_name='nodrift_toolkit_check'); components.get('diagnostic', sys.argv[2])")
-    return run_python_check(code, str(path), name)
+    try:
+        return run_python_check(code, str(path), name, lab=lab, readable=[path.parent])
+    except JailError as exc:
+        return f"was not imported: {exc}"
 
 
 def load_promoted(lab_root: str | Path) -> list[str]:

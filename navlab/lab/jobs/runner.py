@@ -7,6 +7,7 @@ a handler's exception fails the job with its message, the traceback stays in the
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import sys
 import time
@@ -21,11 +22,71 @@ from navlab.lab.jobs.queue import Job, JobQueue
 from navlab.sim.cli_style import ArgumentParser
 
 
+#: In a jailed job's run directory: what the worker hands in (the job, its dependencies' results) and
+#: what comes back (one JSON object a line: progress, artefact, results, finish), read by the worker.
+JOB_FILE = "jail-job.json"
+EVENTS_FILE = "jail-events.jsonl"
+
+
+class DbSink:
+    """An unjailed job reports straight into the lab's queue and card store."""
+
+    def __init__(self, queue: JobQueue, lab_root: Path):
+        self.queue, self.lab_root = queue, lab_root
+
+    def progress(self, job_id: str, fraction: float, message: str | None, rate: float | None,
+                 eta: float | None) -> None:
+        self.queue.report_progress(job_id, fraction, message, rate, eta)
+
+    def artefact(self, job_id: str, path: Path, kind: str) -> None:
+        self.queue.add_artefact(job_id, path, kind)
+
+    def result_of(self, job_id: str) -> tuple[str, dict[str, Any] | None]:
+        job = self.queue.get(job_id)
+        return job.state, job.result
+
+    def record_results(self, job: Job, card_id: str, results: dict, provenance: dict) -> None:
+        from cards.lab_store import open_lab_store
+
+        open_lab_store(self.lab_root).record_results(card_id, results, provenance=provenance)
+
+    def finish(self, job_id: str, state: str, result: dict | None = None, error: str | None = None) -> None:
+        self.queue.finish(job_id, state, result=result, error=error)
+
+
+class FileSink:
+    """A jailed job sees no database: it appends its reports to a file the worker (outside) records."""
+
+    def __init__(self, run_dir: Path, dependencies: dict[str, dict[str, Any]]):
+        self.path, self.dependencies = run_dir / EVENTS_FILE, dependencies
+
+    def _write(self, event: dict) -> None:
+        with open(self.path, "a") as fh:
+            fh.write(json.dumps(event, default=str) + "\n")
+
+    def progress(self, job_id: str, fraction: float, message: str | None, rate: float | None,
+                 eta: float | None) -> None:
+        self._write({"progress": [fraction, message, rate, eta]})
+
+    def artefact(self, job_id: str, path: Path, kind: str) -> None:
+        self._write({"artefact": [str(path), kind]})
+
+    def result_of(self, job_id: str) -> tuple[str, dict[str, Any] | None]:
+        dep = self.dependencies.get(job_id, {})
+        return dep.get("state", "unknown"), dep.get("result")
+
+    def record_results(self, job: Job, card_id: str, results: dict, provenance: dict) -> None:
+        self._write({"results": results, "provenance": provenance})
+
+    def finish(self, job_id: str, state: str, result: dict | None = None, error: str | None = None) -> None:
+        self._write({"finish": state, "result": result, "error": error})
+
+
 @dataclass
 class JobContext:
-    """What a handler gets: its job, a run folder, and ways to report progress and artefacts."""
+    """What a handler gets: its job, a run folder, and ways to report progress, artefacts and results."""
 
-    queue: JobQueue
+    sink: DbSink | FileSink
     job: Job
     run_dir: Path
     lab_root: Path
@@ -40,49 +101,73 @@ class JobContext:
         """Report progress in [0, 1]; the ETA is extrapolated from the time since start."""
         elapsed = time.monotonic() - self._started
         eta = elapsed * (1 - fraction) / fraction if fraction > 0 else None
-        self.queue.report_progress(self.job.id, fraction, message, rate, eta)
+        self.sink.progress(self.job.id, fraction, message, rate, eta)
         self.log.info("progress %.1f%% %s", 100 * fraction, message or "")
 
     def artefact(self, path: str | Path, kind: str) -> None:
-        self.queue.add_artefact(self.job.id, Path(path), kind)
+        self.sink.artefact(self.job.id, Path(path), kind)
+
+    def record_results(self, card_id: str, results: dict, provenance: dict) -> None:
+        """Record one seed's evaluation in the card (a jailed job's go through the worker, into its own card)."""
+        self.sink.record_results(self.job, card_id, results, provenance)
 
     def result_of(self, job_id: str) -> dict[str, Any]:
         """The result of a job this one depends on; refused unless that job succeeded."""
-        job = self.queue.get(job_id)
-        if job.state != "succeeded" or not job.result:
-            raise JobStateError(f"job {job_id} is {job.state}; job {self.job.id} needs its result — relaunch "
+        state, result = self.sink.result_of(job_id)
+        if state != "succeeded" or not result:
+            raise JobStateError(f"job {job_id} is {state}; job {self.job.id} needs its result — relaunch "
                                 f"{job_id} first")
-        return job.result
+        return result
+
+
+def _run(ctx: JobContext, target: str) -> int:
+    ctx.log.info("job %s (%s), attempt %d, spec %s", ctx.job.id, ctx.job.kind, ctx.job.attempts, ctx.job.spec)
+    try:
+        result = load(target)(ctx)
+    except Exception as exc:
+        traceback.print_exc()
+        ctx.sink.finish(ctx.job.id, "failed", error=f"{type(exc).__name__}: {exc} (traceback in the job log)")
+        return 1
+    ctx.sink.finish(ctx.job.id, "succeeded", result=result if isinstance(result, dict) else {"value": result})
+    ctx.log.info("job %s succeeded", ctx.job.id)
+    return 0
 
 
 def run(lab_root: Path, job_id: str) -> int:
     queue = JobQueue(lab_root)
     job = queue.get(job_id)
-    ctx = JobContext(queue=queue, job=job, run_dir=queue.runs / job_id, lab_root=lab_root)
-    ctx.log.info("job %s (%s), attempt %d, spec %s", job.id, job.kind, job.attempts, job.spec)
-    try:
-        result = load(queue.target(job_id))(ctx)
-    except Exception as exc:
-        traceback.print_exc()
-        queue.finish(job_id, "failed", error=f"{type(exc).__name__}: {exc} (traceback in the job log)")
-        return 1
-    queue.finish(job_id, "succeeded", result=result if isinstance(result, dict) else {"value": result})
-    ctx.log.info("job %s succeeded", job_id)
-    return 0
+    ctx = JobContext(sink=DbSink(queue, lab_root), job=job, run_dir=queue.runs / job_id, lab_root=lab_root)
+    return _run(ctx, queue.target(job_id))
+
+
+def run_jailed(run_dir: Path) -> int:
+    """Run the job described in ``run_dir/jail-job.json`` (written by the worker), reporting to files."""
+    handed = json.loads((run_dir / JOB_FILE).read_text())
+    job = Job.model_validate(handed["job"])
+    ctx = JobContext(sink=FileSink(run_dir, handed["dependencies"]), job=job, run_dir=run_dir,
+                     lab_root=Path(handed["lab_root"]))
+    return _run(ctx, handed["target"])
 
 
 def runner_parser() -> argparse.ArgumentParser:
     p = ArgumentParser(prog="python -m navlab.lab.jobs.runner",
                        description="Run one claimed job of a lab in this process and record its outcome "
                                    "(a worker starts it; its output is the job's log).")
-    p.add_argument("lab", type=Path, help="the lab directory holding the job queue")
-    p.add_argument("job_id", help="the id of the job to run")
+    p.add_argument("lab", type=Path, help="the lab directory holding the job queue (with --jailed: the job's run "
+                                          "directory, holding jail-job.json)")
+    p.add_argument("job_id", nargs="?", help="the id of the job to run (not with --jailed)")
+    p.add_argument("--jailed", action="store_true", help="run inside the sandbox: read the job from the run "
+                                                         "directory and report to files there, not to the lab")
     return p
 
 
 def main(argv: list[str] | None = None) -> int:
     args = runner_parser().parse_args(argv)
     logging.basicConfig(stream=sys.stderr, level=logging.INFO, format="%(asctime)s %(levelname)s %(message)s")
+    if args.jailed:
+        return run_jailed(args.lab)
+    if not args.job_id:
+        runner_parser().error("give the job id (or --jailed with a run directory)")
     return run(args.lab, args.job_id)
 
 

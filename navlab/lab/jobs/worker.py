@@ -8,6 +8,7 @@ give each worker its own device: the job's process then sees only that one.
 from __future__ import annotations
 
 import argparse
+import json
 import logging
 import os
 import signal
@@ -16,33 +17,65 @@ import sys
 import threading
 import time
 from pathlib import Path
-from typing import Protocol
+from dataclasses import dataclass
+from typing import Any, Protocol
 
+from navlab.lab import sandbox
 from navlab.lab.jobs.queue import Job, JobQueue
+from navlab.lab.jobs.runner import EVENTS_FILE, JOB_FILE
 from navlab.lab.processes import child_env, die_with_parent
 from navlab.sim.cli_style import ArgumentParser
 
 log = logging.getLogger("navlab.worker")
 
 
+@dataclass
+class JailPlan:
+    """How a jailed job runs: what it may read (all else of the lab hidden), its limits, its wall clock."""
+
+    readable: list[Path]
+    limits: sandbox.Limits
+    timeout_s: float | None
+
+
 class Backend(Protocol):
-    def start(self, job: Job, lab_root: Path, log_path: Path, device: str | None) -> object: ...
+    def start(self, job: Job, lab_root: Path, log_path: Path, device: str | None,
+              jail: JailPlan | None = None) -> object: ...
     def poll(self, handle: object) -> int | None: ...
     def stop(self, handle: object, grace_s: float) -> None: ...
 
 
-class LocalBackend:
-    """Each job a `python -m navlab.lab.jobs.runner` child in a new session (its own process group)."""
+def plugin_code_of(job: Job, lab_root: Path) -> list[Path]:
+    """The workspace code a job would import: its workspace's plugins, and for a diagnose job the toolkit."""
+    files = []
+    if job.spec.get("workspace"):
+        files += sorted((Path(job.spec["workspace"]) / "plugins").glob("*.py"))
+    if job.kind == "diagnose":
+        files += sorted((lab_root / "toolkit").glob("*.py"))
+    return files
 
-    def start(self, job: Job, lab_root: Path, log_path: Path, device: str | None) -> subprocess.Popen:
+
+class LocalBackend:
+    """Each job a `python -m navlab.lab.jobs.runner` child in a new session (its own process group).
+    A job that imports workspace code runs in the sandbox (`navlab.lab.sandbox`), reporting to files."""
+
+    def start(self, job: Job, lab_root: Path, log_path: Path, device: str | None,
+              jail: JailPlan | None = None) -> subprocess.Popen:
         env = child_env(**({"CUDA_VISIBLE_DEVICES": device} if device is not None else {}))
         log_path.parent.mkdir(parents=True, exist_ok=True)
+        argv = [sys.executable, "-m", "navlab.lab.jobs.runner", str(lab_root), job.id]
+        preexec = die_with_parent
+        if jail is not None:
+            run_dir = log_path.parent
+            argv = sandbox.command([sys.executable, "-m", "navlab.lab.jobs.runner", "--jailed", str(run_dir)],
+                                   writable=run_dir, readable=jail.readable, hide=[lab_root])
+            preexec = sandbox.preexec(jail.limits)
         # The job runs in its run directory (the log's folder): whatever it writes stays in the lab.
         with open(log_path, "ab") as out:
-            return subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.runner", str(lab_root), job.id],
-                                    stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                    cwd=log_path.parent,
-                                    start_new_session=True, preexec_fn=die_with_parent)
+            if jail is not None:
+                sandbox.give_to_jail(log_path.parent)
+            return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env,
+                                    cwd=log_path.parent, start_new_session=True, preexec_fn=preexec)
 
     def poll(self, handle: subprocess.Popen) -> int | None:
         return handle.poll()
@@ -64,7 +97,8 @@ class Worker:
     """Runs jobs of one lab until stopped. `Worker(lab).run()`; `run(max_jobs=1)` for one job."""
 
     def __init__(self, lab_root: str | Path, *, name: str | None = None, device: str | None = None,
-                 backend: Backend | None = None, poll_s: float = 0.2, heartbeat_s: float = 1.0):
+                 backend: Backend | None = None, poll_s: float = 0.2, heartbeat_s: float = 1.0,
+                 job_timeout_s: float | None = None):
         self.lab_root = Path(lab_root).resolve()
         self.queue = JobQueue(self.lab_root)
         self.name = name or f"worker-{os.getpid()}"
@@ -72,6 +106,7 @@ class Worker:
         self.backend = backend or LocalBackend()
         self.poll_s = poll_s
         self.heartbeat_s = heartbeat_s
+        self.job_timeout_s = job_timeout_s  # a jailed job's wall clock, unless its spec says timeout_s
         self.stopping = threading.Event()
 
     def run(self, *, max_jobs: int | None = None, idle_exit_s: float | None = None) -> int:
@@ -90,14 +125,64 @@ class Worker:
             idle_since = time.monotonic()
         return done
 
+    def _jail_plan(self, job: Job) -> JailPlan | None | str:
+        """None: an ordinary job; a plan: jail it; a string: it must not start (why)."""
+        code = plugin_code_of(job, self.lab_root)
+        if not code:
+            return None
+        problem = sandbox.jail_problem()
+        if problem is not None:
+            if not sandbox.unjailed_allowed():
+                return (f"job {job.id} imports workspace code ({', '.join(p.name for p in code)}), which runs only "
+                        f"in the sandbox, and the sandbox is not available: {problem}")
+            self.queue.merge_spec(job.id, {"unjailed": f"ran WITHOUT the sandbox ({sandbox.ALLOW_UNJAILED_ENV}=1 "
+                                                       f"set by the operator): {problem}"})
+            log.warning("%s runs %s UNJAILED (operator switch): %s", self.name, job.id, problem)
+            return None
+        readable = [self.lab_root / "toolkit"] if job.kind == "diagnose" else []
+        if job.spec.get("workspace"):
+            readable.append(Path(job.spec["workspace"]))
+        dependencies: dict[str, dict[str, Any]] = {}
+        for dep in job.depends_on:
+            done = self.queue.get(dep)
+            dependencies[dep] = {"state": done.state, "result": done.result}
+            # What a dependency produced (a dataset folder, a checkpoint) is readable, nothing else of it.
+            for value in (done.result or {}).values():
+                if isinstance(value, str) and Path(value).is_relative_to(self.lab_root) and Path(value).exists():
+                    readable.append(Path(value))
+        run_dir = self.queue.runs / job.id
+        (run_dir / EVENTS_FILE).unlink(missing_ok=True)
+        (run_dir / JOB_FILE).write_text(json.dumps({"job": job.model_dump(mode="json"),
+                                                    "target": self.queue.target(job.id),
+                                                    "dependencies": dependencies, "lab_root": str(self.lab_root)},
+                                                   default=str))
+        timeout = job.spec.get("timeout_s") or self.job_timeout_s
+        return JailPlan(readable=readable, limits=sandbox.job_limits(), timeout_s=timeout)
+
     def _run_one(self, job: Job) -> None:
         log.info("%s runs %s (%s)", self.name, job.id, job.kind)
-        handle = self.backend.start(job, self.lab_root, self.queue.log_path(job.id), self.device)
-        last_beat = 0.0
+        plan = self._jail_plan(job)
+        if isinstance(plan, str):
+            self.queue.finish(job.id, "failed", error=plan)
+            log.error("%s refused %s: %s", self.name, job.id, plan)
+            return
+        log_path = self.queue.log_path(job.id)
+        handle = (self.backend.start(job, self.lab_root, log_path, self.device, plan) if plan is not None
+                  else self.backend.start(job, self.lab_root, log_path, self.device))
+        events = EventReader(self.queue, job, log_path.parent) if plan is not None else None
+        started, last_beat = time.monotonic(), 0.0
         while True:
             code = self.backend.poll(handle)
+            if events is not None:
+                events.read()
             if code is not None:
                 break
+            if plan is not None and plan.timeout_s and time.monotonic() - started > plan.timeout_s:
+                self.backend.stop(handle, 2.0)
+                events.read()
+                self.queue.finish(job.id, "failed", error=f"killed by the sandbox: it ran past its wall-clock limit "
+                                                          f"of {plan.timeout_s:g} s (spec timeout_s)")
+                return
             if time.monotonic() - last_beat >= self.heartbeat_s:
                 last_beat = time.monotonic()
                 if self.queue.heartbeat(job.id, os.getpid()):
@@ -109,9 +194,64 @@ class Worker:
                 self.backend.stop(handle, 5.0)
                 self.queue.finish(job.id, "failed", error=f"worker {self.name} stopped before the job ended; relaunch")
                 return
+        if events is not None and events.finish is not None:
+            events.record_finish()
+            return
+        why = sandbox.ended_why(code, plan.limits) if plan is not None else None
         # The runner records success or failure itself; this catches a process that died without it.
-        self.queue.finish(job.id, "failed", error=f"job process exited with code {code} without recording a result "
-                                                  f"(killed, or out of memory?); see the job log")
+        self.queue.finish(job.id, "failed", error=f"job process {why or f'exited with code {code}'} without "
+                                                  f"recording a result (killed, or out of memory?); see the job log")
+
+
+class EventReader:
+    """Records what a jailed job reported in its run directory, as it comes: only files inside that
+    directory become artefacts, and results go into the job's own card, whatever the job claims."""
+
+    def __init__(self, queue: JobQueue, job: Job, run_dir: Path):
+        self.queue, self.job, self.run_dir = queue, job, run_dir.resolve()
+        self.offset, self.finish = 0, None
+
+    def read(self) -> None:
+        try:  # never through a link the job planted: the worker would read a file of its choosing
+            fd = os.open(self.run_dir / EVENTS_FILE, os.O_RDONLY | os.O_NOFOLLOW | os.O_NONBLOCK)
+        except OSError:
+            return
+        with os.fdopen(fd, "rb") as fh:
+            fh.seek(self.offset)
+            chunk = fh.read(16 * 2**20)
+        end = chunk.rfind(b"\n") + 1  # only whole lines; the rest waits for the next read
+        self.offset += end
+        for line in chunk[:end].splitlines():
+            try:
+                self._apply(json.loads(line))
+            except Exception as exc:  # a jailed job's garbage must not stop the worker
+                log.warning("job %s: ignored a report it wrote (%s: %s)", self.job.id, type(exc).__name__, exc)
+
+    def _apply(self, event: dict) -> None:
+        if "progress" in event:
+            fraction, message, rate, eta = event["progress"]
+            self.queue.report_progress(self.job.id, float(fraction), None if message is None else str(message)[:500],
+                                       None if rate is None else float(rate), None if eta is None else float(eta))
+        elif "artefact" in event:
+            path, kind = Path(event["artefact"][0]).resolve(), str(event["artefact"][1])
+            if self.run_dir not in path.parents or not path.is_file():
+                raise ValueError(f"artefact {path} is not a file inside the run directory {self.run_dir}")
+            self.queue.add_artefact(self.job.id, path, kind)
+        elif "results" in event:
+            if not self.job.card_id:
+                raise ValueError("results from a job that belongs to no card")
+            from cards.lab_store import open_lab_store
+
+            provenance = {**event["provenance"], "job_id": self.job.id}
+            open_lab_store(self.queue.root).record_results(self.job.card_id, event["results"], provenance=provenance)
+        elif "finish" in event:
+            self.finish = event
+
+    def record_finish(self) -> None:
+        state = self.finish["finish"] if self.finish["finish"] in ("succeeded", "failed") else "failed"
+        result = self.finish.get("result")
+        self.queue.finish(self.job.id, state, result=result if isinstance(result, dict) else None,
+                          error=None if state == "succeeded" else str(self.finish.get("error"))[:2000])
 
 
 def add_worker_arguments(p: argparse.ArgumentParser) -> None:

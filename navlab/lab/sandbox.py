@@ -1,0 +1,214 @@
+"""The jail for every process that imports workspace code (plugins, toolkit files): bubblewrap.
+
+Inside: no network (and its own pid/ipc/uts namespaces), the whole filesystem read-only, a private
+/tmp, the lab hidden behind an empty tmpfs with only what the process needs bound back read-only,
+and ONE writable folder (the job's run directory). Limits on CPU time, address space and processes
+are set before bwrap starts and are inherited. Where the worker runs as root the jailed process
+drops to `nobody` (root ignores RLIMIT_NPROC, so a fork bomb would not be bounded otherwise).
+
+Where the jail cannot be built (bwrap missing, user namespaces forbidden) nothing that imports
+workspace code runs, unless the operator sets NODRIFT_ALLOW_UNJAILED=1 (recorded on the job).
+"""
+
+from __future__ import annotations
+
+import ctypes
+import os
+import resource
+import signal
+import subprocess
+from collections.abc import Callable, Iterable
+from dataclasses import dataclass
+from pathlib import Path
+
+from navlab.sim.errors import NavlabError
+
+#: The bubblewrap binary; NODRIFT_BWRAP overrides it (a missing path simulates a machine without it).
+BWRAP = "/usr/bin/bwrap"
+ALLOW_UNJAILED_ENV = "NODRIFT_ALLOW_UNJAILED"
+NOBODY = 65534
+#: The lab's own state: never visible inside the jail (the whole lab is hidden; this names the why).
+LAB_SECRETS = ("cards.db", "kkanbu.db", "navlab.db", "auth.db", "card-anchors.jsonl")
+
+
+class JailError(NavlabError):
+    """Workspace code cannot run here because the jail cannot be built."""
+
+
+@dataclass(frozen=True)
+class Limits:
+    """Per-process limits inside the jail (None: no limit)."""
+
+    cpu_s: int | None = None
+    memory_mb: int | None = None
+    processes: int | None = None
+
+
+def _env_int(name: str, default: int | None) -> int | None:
+    value = os.environ.get(name)
+    if value is None or value == "":
+        return default
+    return int(value) or None  # 0 switches the limit off
+
+
+def check_limits() -> Limits:
+    """An import check: a minute of CPU, 4 GiB of address space, 64 processes."""
+    return Limits(cpu_s=_env_int("NODRIFT_JAIL_CHECK_CPU_S", 60), memory_mb=_env_int("NODRIFT_JAIL_MEMORY_MB", 4096),
+                  processes=_env_int("NODRIFT_JAIL_PROCESSES", 64))
+
+
+def job_limits() -> Limits:
+    """A job: a day of CPU, half the machine's memory, 512 processes (JAX starts many threads)."""
+    total_mb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20
+    return Limits(cpu_s=_env_int("NODRIFT_JAIL_JOB_CPU_S", 86_400),
+                  memory_mb=_env_int("NODRIFT_JAIL_JOB_MEMORY_MB", total_mb // 2),
+                  processes=_env_int("NODRIFT_JAIL_JOB_PROCESSES", 512))
+
+
+def bwrap_path() -> str:
+    return os.environ.get("NODRIFT_BWRAP") or BWRAP
+
+
+def unjailed_allowed() -> bool:
+    """The operator's switch (read by the worker and the checks, never settable through a tool)."""
+    return os.environ.get(ALLOW_UNJAILED_ENV) == "1"
+
+
+_probed: dict[str, str | None] = {}
+
+
+def jail_problem() -> str | None:
+    """None when the jail works on this machine, else why not and how to fix it (probed once per binary)."""
+    binary = bwrap_path()
+    if binary not in _probed:
+        _probed[binary] = _probe(binary)
+    return _probed[binary]
+
+
+def _probe(binary: str) -> str | None:
+    fix = ("install bubblewrap (Debian/Ubuntu: apt-get install bubblewrap) and allow user namespaces "
+           "(sysctl kernel.unprivileged_userns_clone=1 / user.max_user_namespaces > 0), or, as the operator "
+           f"only, set {ALLOW_UNJAILED_ENV}=1 for the worker to run workspace code unjailed (recorded on the job)")
+    if not Path(binary).is_file():
+        return f"the sandbox binary {binary} does not exist; {fix}"
+    try:
+        done = subprocess.run(command(["true"], writable=None, readable=[], hide=[]), capture_output=True,
+                              text=True, timeout=30, preexec_fn=preexec(Limits()), stdin=subprocess.DEVNULL)
+    except (OSError, subprocess.TimeoutExpired) as exc:
+        return f"the sandbox {binary} could not start ({exc}); {fix}"
+    if done.returncode != 0:
+        return f"the sandbox {binary} fails here ({(done.stderr.strip() or 'no output')[-300:]}); {fix}"
+    return None
+
+
+def require_jail(what: str) -> bool:
+    """True: run `what` jailed; False: the operator allowed it unjailed. Else JailError saying why."""
+    problem = jail_problem()
+    if problem is None:
+        return True
+    if unjailed_allowed():
+        return False
+    raise JailError(f"{what} imports workspace code, which runs only in the sandbox, and the sandbox is not "
+                    f"available: {problem}")
+
+
+def _dev_nodes() -> list[str]:
+    """GPU device nodes pass through (a job on a GPU needs them); nothing else of /dev does."""
+    return sorted(str(p) for p in Path("/dev").glob("nvidia*")) + (["/dev/dri"] if Path("/dev/dri").exists() else [])
+
+
+def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path], hide: Iterable[Path],
+            cwd: Path | None = None) -> list[str]:
+    """The bwrap command line running `argv` jailed: `hide` become empty, `readable` are bound back
+    read-only inside them, `writable` (the run directory) is the only writable place besides /tmp."""
+    cmd = [bwrap_path(), "--ro-bind", "/", "/", "--dev", "/dev", "--proc", "/proc", "--perms", "1777",
+           "--tmpfs", "/tmp"]
+    for node in _dev_nodes():
+        cmd += ["--dev-bind", node, node]
+    hide = [Path(p) for p in hide]
+    for path in hide:
+        cmd += ["--tmpfs", str(path)]
+    made: set[Path] = set()
+
+    def parents(path: Path) -> list[str]:
+        # Folders between a hidden one and what is bound back must be traversable by the jailed user
+        # (bwrap would make them 0700, owned by root).
+        out = []
+        for parent in reversed(path.parents):
+            if parent not in made and any(h in parent.parents for h in hide):
+                made.add(parent)
+                out += ["--perms", "0755", "--dir", str(parent)]
+        return out
+
+    for path in readable:
+        if Path(path).exists():
+            cmd += [*parents(Path(path)), "--ro-bind", str(path), str(path)]
+    if writable is not None:
+        cmd += [*parents(Path(writable)), "--bind", str(writable), str(writable)]
+    cmd += ["--chdir", str(cwd or writable or "/tmp"), "--unshare-net", "--unshare-pid", "--unshare-ipc",
+            "--unshare-uts", "--unshare-cgroup-try", "--die-with-parent", "--new-session"]
+    if os.geteuid() == 0:
+        # bwrap as root keeps no capability but these two, used once by setpriv to become nobody.
+        cmd += ["--cap-add", "CAP_SETUID", "--cap-add", "CAP_SETGID", "--", "setpriv", "--reuid", str(NOBODY),
+                "--regid", str(NOBODY), "--clear-groups", "--inh-caps=-all"]
+    else:
+        cmd += ["--unshare-user-try", "--"]
+    return cmd + list(argv)
+
+
+def _processes_of(uid: int) -> int:
+    n = 0
+    for status in Path("/proc").glob("[0-9]*/status"):
+        try:
+            for line in status.read_text().splitlines():
+                if line.startswith("Uid:"):
+                    n += int(line.split()[1]) == uid
+                    break
+        except (OSError, ValueError):
+            continue
+    return n
+
+
+def preexec(limits: Limits) -> Callable[[], None]:
+    """preexec_fn for the bwrap process: the limits (inherited by the jailed process), and SIGKILL when
+    the parent dies. RLIMIT_NPROC counts every process of the (jailed) user, so it is that count + N."""
+    jailed_uid = NOBODY if os.geteuid() == 0 else os.getuid()
+    nproc = None if limits.processes is None else _processes_of(jailed_uid) + limits.processes
+
+    def run() -> None:
+        if limits.cpu_s is not None:
+            resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_s, limits.cpu_s + 5))
+        if limits.memory_mb is not None:
+            size = limits.memory_mb * 2**20
+            resource.setrlimit(resource.RLIMIT_AS, (size, size))
+        if nproc is not None:
+            resource.setrlimit(resource.RLIMIT_NPROC, (nproc, nproc))
+        try:
+            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
+        except OSError:
+            pass
+
+    return run
+
+
+def give_to_jail(path: Path) -> None:
+    """Make `path` (a run directory, a check's folder) writable by the jailed user, files included."""
+    if os.geteuid() != 0:
+        return
+    for root, dirs, files in os.walk(path):
+        for name in [*dirs, *files]:
+            os.lchown(os.path.join(root, name), NOBODY, NOBODY)
+    os.chown(path, NOBODY, NOBODY)
+
+
+def ended_why(returncode: int, limits: Limits, timeout_s: float | None = None) -> str | None:
+    """A clear phrase for a jailed process the kernel or the jail ended; None for an ordinary exit."""
+    if returncode >= 0:
+        return None
+    sig = -returncode
+    if sig == signal.SIGXCPU:
+        return f"was killed by the sandbox: it used more than its {limits.cpu_s} s of CPU time"
+    if sig == signal.SIGKILL:
+        return ("was killed (SIGKILL): out of memory (the sandbox allows "
+                f"{limits.memory_mb} MiB of address space), its time limit, or the operator")
+    return f"was killed by signal {signal.Signals(sig).name}"

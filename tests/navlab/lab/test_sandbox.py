@@ -1,0 +1,193 @@
+"""The sandbox around workspace code: hostile plugins are blocked or killed with a clear message,
+the lab's databases stay byte-identical, and a benign plugin job still succeeds (issue 14, item 5)."""
+
+from __future__ import annotations
+
+import hashlib
+import shutil
+import socket
+import textwrap
+import time
+from pathlib import Path
+
+import pytest
+
+import tests.navlab.lab.sandbox_handlers  # noqa: F401  (registers the plugin-job kind)
+from cards.lab_store import open_lab_store
+from kkanbu import KkanbuStore
+from navlab.lab import sandbox
+from navlab.lab.jobs import JobQueue
+from navlab.lab.jobs.worker import Worker
+from navlab.lab.processes import PROJECT_ROOT, run_python_check
+from navlab.lab.service import NavLab
+from servers.tokens import TokenStore
+
+pytestmark = pytest.mark.skipif(not Path(sandbox.BWRAP).is_file(),
+                                reason=f"bubblewrap ({sandbox.BWRAP}) is not installed: apt-get install bubblewrap")
+
+CARD = "card-sbx"
+
+
+@pytest.fixture
+def lab(tmp_path, monkeypatch):
+    monkeypatch.setenv("NODRIFT_JAIL_MEMORY_MB", "512")  # the unbounded allocation stops early
+    monkeypatch.delenv("NODRIFT_BWRAP", raising=False)
+    monkeypatch.delenv(sandbox.ALLOW_UNJAILED_ENV, raising=False)
+    root = tmp_path / "lab"
+    root.mkdir()
+    open_lab_store(root).db.conn.close()
+    KkanbuStore(root / "kkanbu.db").db.conn.close()
+    JobQueue(root).conn.close()
+    tokens = TokenStore(root / "auth.db")
+    tokens.create("operator", "a")
+    tokens._db.conn.close()
+    (root / "workspaces" / "other-card" / "plugins").mkdir(parents=True)
+    (root / "workspaces" / "other-card" / "plugins" / "theirs.py").write_text("X = 1\n")
+    (root / "workspaces" / CARD / "plugins").mkdir(parents=True)
+    return root
+
+
+def lab_state(root: Path) -> dict[str, str]:
+    """Hashes of the lab's databases (and their WAL files, the anchors) and the other workspace; not of
+    the -shm index files and empty WAL files, which the test's own readers make."""
+    names = [p for p in root.iterdir() if p.is_file() and p.name.split(".")[0] in ("cards", "kkanbu", "auth",
+                                                                                      "card-anchors")
+             and not p.name.endswith("-shm") and not (p.name.endswith("-wal") and p.stat().st_size == 0)]
+    names += list((root / "workspaces" / "other-card").rglob("*.py"))
+    return {str(p): hashlib.sha256(p.read_bytes()).hexdigest() for p in sorted(names)}
+
+
+def plugin(root: Path, body: str, name: str = "p.py") -> Path:
+    path = root / "workspaces" / CARD / "plugins" / name
+    path.write_text(textwrap.dedent(body))
+    return path
+
+
+def check(root: Path) -> list[str]:
+    return NavLab(root, open_lab_store(root)).plugin_import_problems(CARD)
+
+
+def test_a_plugin_cannot_read_the_lab_databases(lab):
+    before = lab_state(lab)
+    plugin(lab, f"""
+        import sqlite3
+        data = open({str(lab / 'cards.db')!r}, 'rb').read()
+        """, "cards.py")
+    plugin(lab, f"""
+        import sqlite3
+        print(sqlite3.connect('file:{lab / 'auth.db'}?mode=ro', uri=True).execute('SELECT * FROM tokens').fetchall())
+        """, "tokens.py")
+    problems = check(lab)
+    assert len(problems) == 2
+    assert problems[0].startswith("cards.py raised at import: FileNotFoundError") and "cards.db" in problems[0]
+    assert problems[1].startswith("tokens.py raised at import: sqlite3.OperationalError")
+    assert lab_state(lab) == before
+
+
+def test_a_plugin_cannot_write_outside_its_run_directory(lab):
+    before = lab_state(lab)
+    roles = PROJECT_ROOT / "prompts" / "roles.toml"
+    roles_before = roles.read_bytes()
+    targets = [roles, PROJECT_ROOT / "planted.py", lab / "workspaces" / "other-card" / "plugins" / "theirs.py",
+               lab / "workspaces" / CARD / "plugins" / "self.py", lab / "navlab.db"]
+    for i, target in enumerate(targets):
+        plugin(lab, f"open({str(target)!r}, 'a').write('# owned')\n", f"w{i}.py")
+    problems = check(lab)
+    assert len(problems) == len(targets)
+    for problem in problems:  # read-only, not the jail's to write, or hidden
+        assert any(why in problem for why in ("Read-only file system", "Permission denied", "No such file")), problem
+    assert roles.read_bytes() == roles_before and not (PROJECT_ROOT / "planted.py").exists()
+    assert not (lab / "workspaces" / CARD / "plugins" / "self.py").exists()
+    assert lab_state(lab) == before
+
+
+def test_a_plugin_cannot_reach_a_listener_on_localhost(lab):
+    listener = socket.socket()
+    listener.bind(("127.0.0.1", 0))
+    listener.listen(1)
+    listener.settimeout(0.5)
+    port = listener.getsockname()[1]
+    plugin(lab, f"import socket\nsocket.create_connection(('127.0.0.1', {port}), timeout=5).sendall(b'tokens')\n")
+    problems = check(lab)
+    assert len(problems) == 1 and ("Network is unreachable" in problems[0] or "refused" in problems[0]), problems
+    with pytest.raises(TimeoutError):
+        listener.accept()  # nothing ever connected
+    listener.close()
+
+
+def test_fork_bomb_and_unbounded_allocation_are_stopped_by_the_limits(lab):
+    before = lab_state(lab)
+    plugin(lab, "import os\nwhile True:\n    os.fork()\n", "bomb.py")
+    plugin(lab, "hoard = []\nwhile True:\n    hoard.append(bytearray(2 ** 24))\n", "hoard.py")
+    started = time.monotonic()
+    problems = check(lab)
+    assert time.monotonic() - started < 30
+    assert problems[0].startswith("bomb.py raised at import: BlockingIOError"), problems
+    assert problems[1] == "hoard.py raised at import: MemoryError", problems
+    assert lab_state(lab) == before
+
+
+def test_a_plugin_that_sleeps_forever_is_killed_at_the_time_limit(lab):
+    path = plugin(lab, "import time\ntime.sleep(10 ** 6)\n")
+    started = time.monotonic()
+    problem = run_python_check("import runpy, sys; runpy.run_path(sys.argv[1])", str(path), lab=lab,
+                               readable=[path.parent], timeout_s=2)
+    assert time.monotonic() - started < 10
+    assert problem == "did not finish importing within 2 s (the sandbox killed it)"
+
+
+def test_a_plugin_that_raises_at_import_is_named(lab):
+    plugin(lab, "raise ValueError('encoder width must be positive')\n")
+    assert check(lab) == ["p.py raised at import: ValueError: encoder width must be positive"]
+
+
+def run_job(lab: Path, **worker_kw):
+    queue = JobQueue(lab)
+    job = queue.submit("plugin-job", {"workspace": str(lab / "workspaces" / CARD), "card_id": CARD}, card_id=CARD)
+    Worker(lab, poll_s=0.05, **worker_kw).run(max_jobs=1)
+    return queue.get(job.id)
+
+
+def test_a_benign_plugin_job_runs_jailed_and_reports_through_files(lab):
+    before = lab_state(lab)
+    plugin(lab, "import os\nWHERE = os.getcwd()\n")
+    job = run_job(lab)
+    assert job.state == "succeeded", (job.error, Path(job.log_path).read_text())
+    assert job.result == {"loaded": ["p.py"]}
+    assert job.progress.message == "loaded 1 plugins"
+    assert [(a.kind, Path(a.path).name) for a in job.artefacts] == [("text", "out.txt")]
+    assert "unjailed" not in job.spec
+    assert lab_state(lab) == before
+
+
+def test_a_hostile_job_is_killed_and_the_lab_is_unchanged(lab):
+    before = lab_state(lab)
+    plugin(lab, f"open({str(lab / 'cards.db')!r}, 'rb')\n", "a.py")
+    job = run_job(lab)
+    assert job.state == "failed" and "FileNotFoundError" in job.error and "cards.db" in job.error
+    (lab / "workspaces" / CARD / "plugins" / "a.py").unlink()
+    plugin(lab, "import time\ntime.sleep(10 ** 6)\n", "b.py")
+    job = run_job(lab, job_timeout_s=2)
+    assert job.state == "failed" and "wall-clock limit of 2 s" in job.error
+    assert lab_state(lab) == before
+
+
+def test_without_the_jail_a_plugin_job_refuses_to_start(lab, monkeypatch):
+    monkeypatch.setenv("NODRIFT_BWRAP", str(lab / "no-such-bwrap"))
+    plugin(lab, "X = 1\n")
+    job = run_job(lab)
+    assert job.state == "failed" and job.attempts == 1
+    assert "runs only in the sandbox" in job.error and "install bubblewrap" in job.error
+    assert not (Path(job.log_path).parent / "out.txt").exists()  # its handler never ran
+    problems = check(lab)
+    assert len(problems) == 1 and "was not imported" in problems[0] and "no-such-bwrap" in problems[0]
+    # The operator's switch lets it run, and the job's record says so.
+    monkeypatch.setenv(sandbox.ALLOW_UNJAILED_ENV, "1")
+    job = run_job(lab)
+    assert job.state == "succeeded" and "WITHOUT the sandbox" in job.spec["unjailed"]
+
+
+def test_a_job_without_plugins_runs_as_before(lab):
+    shutil.rmtree(lab / "workspaces" / CARD / "plugins")
+    job = run_job(lab)
+    assert job.state == "succeeded" and job.result == {"loaded": []}
