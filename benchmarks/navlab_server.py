@@ -30,7 +30,7 @@ def ticking(ctx) -> dict:
     n = 0
     while time.time() < end:
         n += 1
-        ctx.queue.report_progress(ctx.job.id, min(n / 200, 1.0), f"t={time.time():.3f}")
+        ctx.progress(min(n / 200, 1.0), f"t={time.time():.3f}")
         time.sleep(0.25)
     return {"ticks": n}
 

@@ -119,4 +119,4 @@ def diagnose(ctx) -> dict:
     from navlab.lab.diagnostics import run_diagnostic
     from navlab.lab.toolkit import load_promoted
 
-    return run_diagnostic(ctx, load_promoted(ctx.lab_root))
+    return run_diagnostic(ctx, load_promoted(ctx.lab_root, ctx.toolkit))

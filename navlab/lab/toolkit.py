@@ -163,7 +163,8 @@ class Toolkit:
                           (by, time.time(), name))
         return self.get(name)
 
-    def _verify(self, entry: ToolkitEntry) -> Path:
+    @staticmethod
+    def _verify(entry: ToolkitEntry) -> Path:
         path = Path(entry.file)
         if not path.is_file() or sha256_file(path) != entry.sha256:
             raise ToolkitError(f"toolkit file {path} is missing or changed since it was proposed "
@@ -182,12 +183,13 @@ def import_problem(path: Path, name: str, lab: Path) -> str | None:
         return f"was not imported: {exc}"
 
 
-def load_promoted(lab_root: str | Path) -> list[str]:
-    """Import every promoted toolkit file (in a diagnose job); a changed file is refused."""
-    kit = Toolkit(lab_root)
+def load_promoted(lab_root: str | Path, entries: list[dict] | None = None) -> list[str]:
+    """Import every promoted toolkit file (in a diagnose job); a changed file is refused. `entries`:
+    the promoted entries as the worker handed them to a jailed job, which sees no navlab.db."""
+    kit = None if entries is not None else Toolkit(lab_root)
     loaded = []
-    for entry in kit.list("promoted"):
-        path = kit._verify(entry)
+    for entry in kit.list("promoted") if kit is not None else [ToolkitEntry.model_validate(e) for e in entries]:
+        path = Toolkit._verify(entry)
         components.load_file(path, f"nodrift_toolkit.{entry.name}", f"toolkit/{path.name}",
                              f"toolkit file {path.name}")
         loaded.append(f"toolkit/{path.name}")

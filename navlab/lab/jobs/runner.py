@@ -90,6 +90,8 @@ class JobContext:
     job: Job
     run_dir: Path
     lab_root: Path
+    #: A jailed job's promoted toolkit entries, handed in by the worker (None: read them from the lab).
+    toolkit: list[dict] | None = None
     log: logging.Logger = field(default_factory=lambda: logging.getLogger("navlab.job"))
     _started: float = field(default_factory=time.monotonic)
 
@@ -145,7 +147,7 @@ def run_jailed(run_dir: Path) -> int:
     handed = json.loads((run_dir / JOB_FILE).read_text())
     job = Job.model_validate(handed["job"])
     ctx = JobContext(sink=FileSink(run_dir, handed["dependencies"]), job=job, run_dir=run_dir,
-                     lab_root=Path(handed["lab_root"]))
+                     lab_root=Path(handed["lab_root"]), toolkit=handed.get("toolkit"))
     return _run(ctx, handed["target"])
 
 

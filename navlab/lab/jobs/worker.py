@@ -152,7 +152,12 @@ class Worker:
                     readable.append(Path(value))
         run_dir = self.queue.runs / job.id
         (run_dir / EVENTS_FILE).unlink(missing_ok=True)
-        (run_dir / JOB_FILE).write_text(json.dumps({"job": job.model_dump(mode="json"),
+        handed: dict[str, Any] = {}
+        if job.kind == "diagnose":
+            from navlab.lab.toolkit import Toolkit
+
+            handed["toolkit"] = [e.model_dump() for e in Toolkit(self.lab_root).list("promoted")]
+        (run_dir / JOB_FILE).write_text(json.dumps({**handed, "job": job.model_dump(mode="json"),
                                                     "target": self.queue.target(job.id),
                                                     "dependencies": dependencies, "lab_root": str(self.lab_root)},
                                                    default=str))

@@ -122,7 +122,8 @@ def test_fork_bomb_and_unbounded_allocation_are_stopped_by_the_limits(lab):
     started = time.monotonic()
     problems = check(lab)
     assert time.monotonic() - started < 30
-    assert problems[0].startswith("bomb.py raised at import: BlockingIOError"), problems
+    # Every forked copy raises at the limit and prints its traceback: the last line may be any of theirs.
+    assert problems[0].startswith("bomb.py raised at import:"), problems
     assert problems[1] == "hoard.py raised at import: MemoryError", problems
     assert lab_state(lab) == before
 
