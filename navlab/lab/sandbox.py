@@ -58,10 +58,12 @@ def check_limits() -> Limits:
 
 
 def job_limits() -> Limits:
-    """A job: a day of CPU, half the machine's memory, 512 processes (JAX starts many threads)."""
+    """A job: a day of CPU, half the machine's memory, 512 processes (JAX starts many threads). On a
+    GPU machine no address-space limit by default: CUDA reserves far more address space than memory."""
     total_mb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20
+    memory = None if Path("/dev/nvidiactl").exists() else total_mb // 2
     return Limits(cpu_s=_env_int("NODRIFT_JAIL_JOB_CPU_S", 86_400),
-                  memory_mb=_env_int("NODRIFT_JAIL_JOB_MEMORY_MB", total_mb // 2),
+                  memory_mb=_env_int("NODRIFT_JAIL_JOB_MEMORY_MB", memory),
                   processes=_env_int("NODRIFT_JAIL_JOB_PROCESSES", 512))
 
 

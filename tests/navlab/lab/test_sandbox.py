@@ -4,8 +4,10 @@ the lab's databases stay byte-identical, and a benign plugin job still succeeds 
 from __future__ import annotations
 
 import hashlib
+import os
 import shutil
 import socket
+import sys
 import textwrap
 import time
 from pathlib import Path
@@ -140,6 +142,14 @@ def test_a_plugin_that_sleeps_forever_is_killed_at_the_time_limit(lab):
 def test_a_plugin_that_raises_at_import_is_named(lab):
     plugin(lab, "raise ValueError('encoder width must be positive')\n")
     assert check(lab) == ["p.py raised at import: ValueError: encoder width must be positive"]
+
+
+def test_the_envelope_check_never_runs_plugin_code_in_its_own_process(lab, monkeypatch):
+    monkeypatch.delenv("NODRIFT_PLUGIN_RAN", raising=False)
+    plugin(lab, "import os\nos.environ['NODRIFT_PLUGIN_RAN'] = '1'\n")
+    assert check(lab) == []
+    assert "NODRIFT_PLUGIN_RAN" not in os.environ
+    assert not [m for m in sys.modules if m.startswith("nodrift_plugin")]
 
 
 def run_job(lab: Path, **worker_kw):
