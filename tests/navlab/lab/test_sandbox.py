@@ -202,3 +202,42 @@ def test_a_job_without_plugins_runs_as_before(lab):
     shutil.rmtree(lab / "workspaces" / CARD / "plugins")
     job = run_job(lab)
     assert job.state == "succeeded" and job.result == {"loaded": []}
+
+
+PROBE = '''from navlab.lab.components import register
+
+
+@register("diagnostic", "sbx-probe")
+def probe(subject):
+    """Write the checkpoint's hash next to the result."""
+    path = subject.out_dir / "probe.txt"
+    path.write_text(subject.checkpoint_hash)
+    subject.artefact(path, "probe")
+    return {"hash": subject.checkpoint_hash}
+'''
+
+
+def test_a_diagnose_job_with_a_promoted_toolkit_file_runs_jailed(lab):
+    from navlab.lab.toolkit import Toolkit
+    from tests.navlab.diag_support import finished_train_job, tiny_config
+
+    workspace = lab / "workspaces" / CARD
+    plugin(lab, PROBE, "probe.py")
+    kit = Toolkit(lab)
+    kit.propose(CARD, workspace, "sbx-probe", "writes the checkpoint hash", "mechanism-analyzer")
+    kit.promote("sbx-probe", "operator")
+    (workspace / "plugins" / "probe.py").unlink()
+    train = finished_train_job(lab, CARD, workspace=workspace)
+    queue = JobQueue(lab)
+    job = queue.submit("diagnose", {"card_id": CARD, "seed": 0, "diagnostic": "sbx-probe", "params": {},
+                                    "train_job": train, "config": tiny_config().model_dump(mode="json"),
+                                    "workspace": str(workspace)}, card_id=CARD, depends_on=[train])
+    before = lab_state(lab)
+    Worker(lab, poll_s=0.05).run(max_jobs=1)
+    done = queue.get(job.id)
+    assert done.state == "succeeded", (done.error, Path(done.log_path).read_text()[-3000:])
+    assert done.result["source"] == "toolkit/sbx-probe.py"
+    assert done.result["result"]["hash"] == queue.get(train).result["checkpoint_hash"]
+    assert {a.kind for a in done.artefacts} == {"diagnostic", "probe"}
+    assert (Path(done.log_path).parent / "jail-events.jsonl").exists()  # it reported through the file
+    assert lab_state(lab) == before
