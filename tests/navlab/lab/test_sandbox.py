@@ -4,6 +4,7 @@ the lab's databases stay byte-identical, and a benign plugin job still succeeds 
 from __future__ import annotations
 
 import hashlib
+import json
 import os
 import shutil
 import socket
@@ -152,9 +153,10 @@ def test_the_envelope_check_never_runs_plugin_code_in_its_own_process(lab, monke
     assert not [m for m in sys.modules if m.startswith("nodrift_plugin")]
 
 
-def run_job(lab: Path, **worker_kw):
+def run_job(lab: Path, card_id: str = CARD, **worker_kw):
     queue = JobQueue(lab)
-    job = queue.submit("plugin-job", {"workspace": str(lab / "workspaces" / CARD), "card_id": CARD}, card_id=CARD)
+    spec = {"workspace": str(lab / "workspaces" / CARD), "card_id": card_id, **worker_kw.pop("spec", {})}
+    job = queue.submit("plugin-job", spec, card_id=card_id)
     Worker(lab, poll_s=0.05, **worker_kw).run(max_jobs=1)
     return queue.get(job.id)
 
@@ -241,3 +243,24 @@ def test_a_diagnose_job_with_a_promoted_toolkit_file_runs_jailed(lab):
     assert {a.kind for a in done.artefacts} == {"diagnostic", "probe"}
     assert (Path(done.log_path).parent / "jail-events.jsonl").exists()  # it reported through the file
     assert lab_state(lab) == before
+
+
+def test_a_jailed_job_records_results_only_into_its_own_card(lab):
+    from tests.cards.cards_helpers import ANCHOR, PROV, planning, seed_result
+
+    store = open_lab_store(lab)
+    store.create_stream({"name": "ppo", "paradigm": "PPO", "anchor": {"profile": ANCHOR}})
+    own, victim = (store.create_card({"stream": "ppo", "batch": 1, "title": t}).card_id for t in ("own", "victim"))
+    for card in (own, victim):
+        store.write_planning(card, **planning())
+        store.freeze(card)
+        store.record_launch(card, "job-0")
+    plugin(lab, "X = 1\n")
+    forged = {"card": victim, "results": seed_result(0, [99] * 6), "provenance": {**PROV, "job_id": "job-forged"}}
+    job = run_job(lab, own, spec={"record": forged})
+    assert job.state == "succeeded", job.error
+    assert store.get(victim).stage == "running"  # nothing reached the other card
+    events = [e for e in store.events(own) if e.kind == "results_recorded"]
+    assert len(events) == 1 and job.id in json.dumps(events[0].model_dump(mode="json"))
+    assert "job-forged" not in json.dumps(events[0].model_dump(mode="json"))
+    assert store.verify().ok
