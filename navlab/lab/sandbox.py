@@ -203,11 +203,15 @@ def give_to_jail(path: Path) -> None:
     os.chown(path, NOBODY, NOBODY)
 
 
-def ended_why(returncode: int, limits: Limits, timeout_s: float | None = None) -> str | None:
-    """A clear phrase for a jailed process the kernel or the jail ended; None for an ordinary exit."""
-    if returncode >= 0:
+def ended_why(returncode: int, limits: Limits) -> str | None:
+    """A clear phrase for a jailed process the kernel or the jail ended; None for an ordinary exit.
+    bwrap reports a child killed by signal N as exit status 128 + N."""
+    if returncode < 0:
+        sig = -returncode
+    elif returncode > 128 and returncode - 128 in signal.valid_signals():
+        sig = returncode - 128
+    else:
         return None
-    sig = -returncode
     if sig == signal.SIGXCPU:
         return f"was killed by the sandbox: it used more than its {limits.cpu_s} s of CPU time"
     if sig == signal.SIGKILL:

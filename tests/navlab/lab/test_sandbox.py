@@ -131,6 +131,12 @@ def test_fork_bomb_and_unbounded_allocation_are_stopped_by_the_limits(lab):
     assert lab_state(lab) == before
 
 
+def test_a_plugin_that_spins_is_killed_at_its_cpu_limit(lab, monkeypatch):
+    monkeypatch.setenv("NODRIFT_JAIL_CHECK_CPU_S", "1")
+    plugin(lab, "while True:\n    pass\n")
+    assert check(lab) == ["p.py was killed by the sandbox: it used more than its 1 s of CPU time"]
+
+
 def test_a_plugin_that_sleeps_forever_is_killed_at_the_time_limit(lab):
     path = plugin(lab, "import time\ntime.sleep(10 ** 6)\n")
     started = time.monotonic()
