@@ -203,6 +203,22 @@ def give_to_jail(path: Path) -> None:
     os.chown(path, NOBODY, NOBODY)
 
 
+def seal(path: Path) -> None:
+    """After a jailed process: remove the links it left in `path` (a reader outside would follow
+    them to any file) and give its files back to the worker's user."""
+    if not path.is_dir():
+        return
+    for root, dirs, files in os.walk(path):
+        for name in [*dirs, *files]:
+            entry = os.path.join(root, name)
+            if os.path.islink(entry):
+                os.unlink(entry)
+            elif os.geteuid() == 0:
+                os.lchown(entry, 0, 0)
+    if os.geteuid() == 0:
+        os.chown(path, 0, 0)
+
+
 def ended_why(returncode: int, limits: Limits) -> str | None:
     """A clear phrase for a jailed process the kernel or the jail ended; None for an ordinary exit.
     bwrap reports a child killed by signal N as exit status 128 + N."""

@@ -223,7 +223,11 @@ class JobQueue:
         path = self.log_path(job_id)
         if not path.exists():
             return ""
-        with open(path, "rb") as fh:
+        try:  # never through a link: a jailed job may have replaced its log with one to a lab database
+            fd = os.open(path, os.O_RDONLY | os.O_NOFOLLOW)
+        except OSError as exc:
+            return f"(the job log {path} cannot be read: {exc.strerror}; it may have been replaced by a link)"
+        with os.fdopen(fd, "rb") as fh:
             fh.seek(0, os.SEEK_END)
             size = fh.tell()
             fh.seek(max(0, size - 256 * 1024))

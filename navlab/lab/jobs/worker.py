@@ -71,7 +71,9 @@ class LocalBackend:
                                    writable=run_dir, readable=jail.readable, hide=[lab_root])
             preexec = sandbox.preexec(jail.limits)
         # The job runs in its run directory (the log's folder): whatever it writes stays in the lab.
-        with open(log_path, "ab") as out:
+        # Never through a link: an earlier jailed attempt may have planted one to a file of its choosing.
+        fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644)
+        with os.fdopen(fd, "ab") as out:
             if jail is not None:
                 sandbox.give_to_jail(log_path.parent)
             return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env,
@@ -151,7 +153,9 @@ class Worker:
                 if isinstance(value, str) and Path(value).is_relative_to(self.lab_root) and Path(value).exists():
                     readable.append(Path(value))
         run_dir = self.queue.runs / job.id
+        sandbox.seal(run_dir)  # what an earlier attempt left: no links, the worker's again
         (run_dir / EVENTS_FILE).unlink(missing_ok=True)
+        (run_dir / JOB_FILE).unlink(missing_ok=True)
         handed: dict[str, Any] = {}
         if job.kind == "diagnose":
             from navlab.lab.toolkit import Toolkit
@@ -171,6 +175,13 @@ class Worker:
             self.queue.finish(job.id, "failed", error=plan)
             log.error("%s refused %s: %s", self.name, job.id, plan)
             return
+        try:
+            self._watch(job, plan)
+        finally:
+            if plan is not None:  # the jail is gone; what it left must not lead the lab's readers elsewhere
+                sandbox.seal(self.queue.runs / job.id)
+
+    def _watch(self, job: Job, plan: JailPlan | None) -> None:
         log_path = self.queue.log_path(job.id)
         handle = (self.backend.start(job, self.lab_root, log_path, self.device, plan) if plan is not None
                   else self.backend.start(job, self.lab_root, log_path, self.device))

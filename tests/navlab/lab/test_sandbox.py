@@ -191,6 +191,22 @@ def test_a_hostile_job_is_killed_and_the_lab_is_unchanged(lab):
     assert lab_state(lab) == before
 
 
+def test_links_a_jailed_job_plants_lead_no_reader_outside_to_the_lab(lab):
+    # The job swaps its log (which the server's nav_job_log reads) for a link to the token DB.
+    plugin(lab, f"""
+        import os
+        os.unlink('log.txt')
+        os.symlink({str(lab / 'auth.db')!r}, 'log.txt')
+        os.symlink({str(lab / 'cards.db')!r}, 'plot.png')
+        """)
+    job = run_job(lab)
+    assert job.state == "succeeded", job.error
+    queue = JobQueue(lab)
+    assert "SQLite format" not in queue.tail(job.id)
+    run_dir = Path(job.log_path).parent
+    assert not [p for p in run_dir.rglob("*") if p.is_symlink()]  # sealed when the jail ended
+
+
 def test_without_the_jail_a_plugin_job_refuses_to_start(lab, monkeypatch):
     monkeypatch.setenv("NODRIFT_BWRAP", str(lab / "no-such-bwrap"))
     plugin(lab, "X = 1\n")
