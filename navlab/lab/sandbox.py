@@ -27,8 +27,6 @@ from navlab.sim.errors import NavlabError
 BWRAP = "/usr/bin/bwrap"
 ALLOW_UNJAILED_ENV = "NODRIFT_ALLOW_UNJAILED"
 NOBODY = 65534
-#: The lab's own state: never visible inside the jail (the whole lab is hidden; this names the why).
-LAB_SECRETS = ("cards.db", "kkanbu.db", "navlab.db", "auth.db", "card-anchors.jsonl")
 
 
 class JailError(NavlabError):
