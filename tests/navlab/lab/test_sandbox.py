@@ -154,9 +154,10 @@ def test_a_plugin_that_raises_at_import_is_named(lab):
 def test_the_envelope_check_never_runs_plugin_code_in_its_own_process(lab, monkeypatch):
     monkeypatch.delenv("NODRIFT_PLUGIN_RAN", raising=False)
     plugin(lab, "import os\nos.environ['NODRIFT_PLUGIN_RAN'] = '1'\n")
+    before = set(sys.modules)  # other tests of this process may have loaded plugins in-process
     assert check(lab) == []
     assert "NODRIFT_PLUGIN_RAN" not in os.environ
-    assert not [m for m in sys.modules if m.startswith("nodrift_plugin")]
+    assert not [m for m in set(sys.modules) - before if m.startswith("nodrift_plugin")]
 
 
 def run_job(lab: Path, card_id: str = CARD, **worker_kw):
