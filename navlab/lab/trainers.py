@@ -54,6 +54,26 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
     return dataclasses.replace(cfg, **changes)
 
 
+def install_plugins() -> None:
+    """Hand the plugin encoders and reward terms registered in this (job) process to navlab.sim, which
+    never imports the lab: an encoder's factory returns its (init, apply) pair, a reward term is its
+    own function. Call after `components.load_plugins`; built-ins are skipped."""
+    from navlab.lab import components
+    from navlab.sim import nets
+    from navlab.sim.train import ppo
+
+    for info in components.listing("encoder"):
+        if info.source != "navlab":
+            pair = components.get("encoder", info.name).factory()
+            if not (isinstance(pair, tuple) and len(pair) == 2 and all(callable(f) for f in pair)):
+                raise PipelineError(f"encoder plugin {info.name!r} ({info.source}): its registered factory must "
+                                    f"return (init, apply), got {type(pair).__name__}; see navlab://plugin-api")
+            nets.PLUGIN_ENCODERS[info.name] = pair
+    for info in components.listing("reward_term"):
+        if info.source != "navlab":
+            ppo.PLUGIN_REWARD_TERMS[info.name] = components.get("reward_term", info.name).factory
+
+
 def online_trainer_config(exp: ExperimentConfig):
     """PPO's config for a workspace: ``trainer`` keys are PPOConfig fields (``total_steps`` in env
     steps, ``num_envs``, ...); ``network`` sets the actor's hidden sizes and encoder (the critic keeps
@@ -65,15 +85,20 @@ def online_trainer_config(exp: ExperimentConfig):
                                                              encoder=exp.network.encoder)}
     if exp.reward:
         valid = {f.name for f in dataclasses.fields(cfg.rewards)}
-        bad = sorted(set(exp.reward) - valid)
+        bad = sorted(set(exp.reward) - valid - set(ppo.PLUGIN_REWARD_TERMS))
         if bad:
-            raise PipelineError(f"reward terms {bad} are unknown; PPO's terms: {sorted(valid)}")
-        changes["rewards"] = dataclasses.replace(cfg.rewards, **{k: float(v) for k, v in exp.reward.items()})
+            raise PipelineError(f"reward terms {bad} are unknown; PPO's terms: {sorted(valid)}, plugin terms: "
+                                f"{sorted(ppo.PLUGIN_REWARD_TERMS) or 'none'} (register one in plugins/)")
+        changes["rewards"] = dataclasses.replace(cfg.rewards, **{k: float(v) for k, v in exp.reward.items()
+                                                                 if k in valid})
+        changes["plugin_rewards"] = tuple((k, float(v)) for k, v in sorted(exp.reward.items()) if k not in valid)
     return _override(cfg, dict(exp.trainer), changes, exp.paradigm, []).validate()
 
 
 def trainer_config(exp: ExperimentConfig):
-    """The paradigm's default config with the workspace's overrides applied (unknown keys refused)."""
+    """The paradigm's default config with the workspace's overrides applied (unknown keys refused).
+    Plugins loaded in this process are installed into navlab.sim first."""
+    install_plugins()
     if exp.paradigm in ONLINE:
         return online_trainer_config(exp)
     if exp.paradigm == "dagger":

@@ -58,6 +58,11 @@ ACTIVATIONS: dict[str, Callable[[jax.Array], jax.Array]] = {
     "gelu": jax.nn.gelu,
 }
 ENCODERS = ("mlp", "attention")
+#: Plugin encoders of this process: name -> (init(key, obs_dim) -> params, apply(params, obs [..., 75])
+#: -> features [..., F]). The lab fills it in the job process from its component registry (see
+#: navlab.lab.trainers.install_plugins); navlab.sim never imports the lab. Plain pairs, not flax
+#: modules: flax is not a dependency, and a pair's params are a pytree the checkpoint saves as is.
+PLUGIN_ENCODERS: dict[str, tuple[Callable, Callable]] = {}
 HEADS = ("command", "categorical", "waypoints", "gaussian", "scalar")
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
@@ -243,8 +248,9 @@ class NetworkSpec:
         """Raise :class:`ConfigError` on an unknown choice or a bad size; return self."""
         if self.activation not in ACTIVATIONS:
             raise ConfigError(f"activation {self.activation!r} is unknown; use one of {sorted(ACTIVATIONS)}")
-        if self.encoder not in ENCODERS:
-            raise ConfigError(f"encoder {self.encoder!r} is unknown; use one of {list(ENCODERS)}")
+        if self.encoder not in ENCODERS and self.encoder not in PLUGIN_ENCODERS:
+            raise ConfigError(f"encoder {self.encoder!r} is unknown; use one of {list(ENCODERS) + sorted(PLUGIN_ENCODERS)}"
+                              " (a plugin encoder must be registered in this process first)")
         if self.head not in HEADS:
             raise ConfigError(f"head {self.head!r} is unknown; use one of {list(HEADS)}")
         if not self.hidden or any(int(h) <= 0 for h in self.hidden):
@@ -290,7 +296,11 @@ def make_network(spec: NetworkSpec) -> Network:
     """Build the init/apply pair of the network described by ``spec`` (validated first)."""
     spec.validate()
     act = ACTIVATIONS[spec.activation]
-    feat_dim = spec.attention.features if spec.encoder == "attention" else spec.obs_dim
+    plugin = PLUGIN_ENCODERS.get(spec.encoder) if spec.encoder not in ENCODERS else None
+    if plugin is not None:
+        feat_dim = plugin_feature_dim(spec.encoder, *plugin, spec.obs_dim)
+    else:
+        feat_dim = spec.attention.features if spec.encoder == "attention" else spec.obs_dim
     in_dim = feat_dim + (CMD_DIM if spec.action_input else 0)
     final_scale = 0.01 if spec.head in ("gaussian", "categorical") else 1.0
 
@@ -299,6 +309,8 @@ def make_network(spec: NetworkSpec) -> Network:
         params = {"mlp": mlp_init(k_mlp, in_dim, tuple(spec.hidden), spec.out_dim, final_scale)}
         if spec.encoder == "attention":
             params["encoder"] = attention_init(k_enc, spec.attention)
+        elif plugin is not None:  # the encoder's params live in the network's, so checkpoints carry them
+            params["encoder"] = plugin[0](k_enc, spec.obs_dim)
         if spec.head == "gaussian":
             params["log_std"] = jnp.zeros((CMD_DIM,), jnp.float32)
         return params
@@ -314,6 +326,8 @@ def make_network(spec: NetworkSpec) -> Network:
             obs = obs * keep
         if spec.encoder == "attention":
             x, aux["alpha"] = attention_apply(params["encoder"], obs, spec.attention)
+        elif plugin is not None:
+            x = plugin[1](params["encoder"], obs)
         else:
             x = obs
         if spec.action_input:
@@ -337,6 +351,22 @@ def make_network(spec: NetworkSpec) -> Network:
         return apply_aux(params, obs, action)[0]
 
     return Network(spec=spec, init=init, apply=apply, apply_aux=apply_aux)
+
+
+def plugin_feature_dim(name: str, init: Callable, apply: Callable, obs_dim: int = OBS_DIM) -> int:
+    """Feature width F of a plugin encoder, found by running it on an abstract observation [2, obs_dim]
+    (``jax.eval_shape``: no compute); a wrong shape is a :class:`ConfigError` naming the plugin."""
+    try:
+        params = jax.eval_shape(lambda k: init(k, obs_dim), jax.ShapeDtypeStruct((2,), jnp.uint32))
+        out = jax.eval_shape(apply, params, jax.ShapeDtypeStruct((2, obs_dim), jnp.float32))
+    except Exception as exc:
+        raise ConfigError(f"encoder plugin {name!r} failed on an abstract observation [2, {obs_dim}]: "
+                          f"{type(exc).__name__}: {exc}") from None
+    shape = getattr(out, "shape", None)
+    if shape is None or len(shape) != 2 or shape[0] != 2 or shape[1] < 1:
+        raise ConfigError(f"encoder plugin {name!r} returned {shape if shape is not None else type(out).__name__} "
+                          f"for obs [2, {obs_dim}]; expected features [2, F] (one array, F ≥ 1)")
+    return int(shape[1])
 
 
 def param_count(params: Params) -> int:

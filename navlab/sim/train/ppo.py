@@ -92,6 +92,8 @@ class PPOConfig:
     reset_pool: int | None = None
     density: float = 0.04
     stuck_speed: float = 0.1
+    #: plugin reward terms (name, scale), functions in :data:`PLUGIN_REWARD_TERMS`; logged as reward/<name>
+    plugin_rewards: tuple[tuple[str, float], ...] = ()
 
     @property
     def steps_per_iteration(self) -> int:
@@ -138,6 +140,10 @@ class PPOConfig:
             raise ConfigError(f"reset_pool {self.reset_pool!r} must be None or in [1, num_envs={self.num_envs}]")
         if self.density != 0.04:
             raise ConfigError(f"density {self.density!r}: PPO trains at the pinned density 0.04 only")
+        missing = sorted(n for n, _ in self.plugin_rewards if n not in PLUGIN_REWARD_TERMS)
+        if missing:
+            raise ConfigError(f"plugin reward terms {missing} are not registered in this process (registered: "
+                              f"{sorted(PLUGIN_REWARD_TERMS) or 'none'}); the lab installs a workspace's plugins first")
         return self
 
 
@@ -151,6 +157,25 @@ def default_config(privileged: bool = False) -> PPOConfig:
         return PPOConfig(privileged=True, critic_extra_dim=2 * N_WAYPOINTS,
                          rewards=PPORewardScales(waypoint_progress=50.0))
     return PPOConfig()
+
+
+#: Plugin reward terms of this process: name -> term(step) -> [B], a pure JAX function of the step's
+#: quantities (:data:`STEP_QUANTITIES`). The lab fills it in the job process (navlab.lab.trainers).
+PLUGIN_REWARD_TERMS: dict[str, Callable[[dict], jax.Array]] = {}
+#: What a plugin reward term's ``step`` dict holds (all float32, B envs).
+STEP_QUANTITIES = {
+    "obs": "[B, 75] observation before the step", "next_obs": "[B, 75] observation after it",
+    "command": "[B, 3] command applied (vx, vy, vyaw)", "prev_command": "[B, 3] the command before it",
+    "goal_dist": "[B] metres to the goal before", "next_goal_dist": "[B] metres after",
+    "reached": "[B] 1 if the goal was reached", "collided": "[B] 1 on a collision", "fell": "[B] 1 on a fall",
+    "time_to_collision": "[B] seconds at the commanded velocity (≤ 10)", "stuck": "[B] 1 if barely moving",
+}
+
+
+def plugin_reward_terms(step: dict, plugin_rewards: tuple[tuple[str, float], ...]) -> dict[str, jax.Array]:
+    """Scaled plugin terms {name: scale · term(step)} [B] (the term's sign is its own)."""
+    return {name: scale * jnp.asarray(PLUGIN_REWARD_TERMS[name](step), jnp.float32)
+            for name, scale in plugin_rewards}
 
 
 def reward_terms(*, reached: jax.Array, goal_dist: jax.Array, next_goal_dist: jax.Array,
@@ -348,12 +373,20 @@ def transition_reward_terms(env: NavEnv, state: Any, nxt: Any, waypoints: jax.Ar
         d = waypoints[:, 1]
         wp_progress = jnp.sum(disp * d, -1) / jnp.maximum(jnp.linalg.norm(d, axis=-1), 1e-6)
         wp_progress = jnp.where(jnp.linalg.norm(d, axis=-1) > 1e-6, wp_progress, 0.0)
-    return reward_terms(
+    ttc = time_to_collision(lidar_m, cmd, c.robot_radius)
+    stuck = (step_len < config.stuck_speed * c.ctrl_dt) & ~nxt.done
+    terms = reward_terms(
         reached=nxt.outcome == SUCCESS, goal_dist=state.goal_dist, next_goal_dist=nxt.goal_dist,
         collided=nxt.outcome == COLLISION, fell=nxt.outcome == FALL, command=cmd, prev_command=prev_cmd,
-        time_to_collision=time_to_collision(lidar_m, cmd, c.robot_radius),
-        stuck=(step_len < config.stuck_speed * c.ctrl_dt) & ~nxt.done, waypoint_progress=wp_progress,
-        scales=config.rewards)
+        time_to_collision=ttc, stuck=stuck, waypoint_progress=wp_progress, scales=config.rewards)
+    if config.plugin_rewards:
+        f = lambda x: jnp.asarray(x, jnp.float32)  # noqa: E731
+        step = {"obs": state.obs, "next_obs": nxt.obs, "command": cmd, "prev_command": prev_cmd,
+                "goal_dist": state.goal_dist, "next_goal_dist": nxt.goal_dist, "reached": f(nxt.outcome == SUCCESS),
+                "collided": f(nxt.outcome == COLLISION), "fell": f(nxt.outcome == FALL), "time_to_collision": ttc,
+                "stuck": f(stuck)}
+        terms.update(plugin_reward_terms(step, config.plugin_rewards))
+    return terms
 
 
 def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None) -> Trainer:
