@@ -21,6 +21,7 @@ from pydantic import BaseModel, Field
 from cards.errors import CardsError
 from cards.lab_store import open_lab_store
 from navlab.lab import components
+from navlab.lab import plugin_api
 from navlab.lab import diagnostics  # noqa: F401  (registers the built-in diagnostics; imports no JAX)
 from navlab.lab.anchors import STREAMS, anchor_config
 from navlab.lab.envelope import EnvelopeReport
@@ -362,5 +363,10 @@ def build(config: ServerConfig) -> NodriftServer:
         """The queue, running jobs with progress, and the latest result per stream."""
         lab.queue.reap()
         return lab.dashboard()
+
+    @server.mcp.resource("navlab://plugin-api", mime_type="text/markdown")
+    def plugin_api_document() -> str:
+        """How to write plugins (encoders, reward terms, ...): signatures, shapes, what is pinned, examples."""
+        return plugin_api.document()
 
     return server

@@ -35,10 +35,10 @@ def die_with_parent() -> None:
 
 
 def run_python_check(code: str, *args: str, lab: Path, readable: list[Path],
-                     timeout_s: float = 60.0) -> str | None:
+                     timeout_s: float = 60.0, failure: str = "raised at import: ") -> str | None:
     """Run `python -c code *args` jailed (see `navlab.lab.sandbox`) in a throwaway folder, the lab `lab`
     hidden but for `readable`; None when it exits 0, else what went wrong (its last stderr line, or
-    the limit that ended it), phrased to follow the file's name: "raised at import: ..."."""
+    the limit that ended it), phrased to follow the file's name: `failure` + "..."."""
     jailed = sandbox.require_jail("this check")
     limits = sandbox.check_limits()
     with tempfile.TemporaryDirectory(prefix="nodrift-check-") as tmp:
@@ -56,5 +56,5 @@ def run_python_check(code: str, *args: str, lab: Path, readable: list[Path],
     if killed:
         return killed
     if done.returncode != 0:
-        return "raised at import: " + (done.stderr.strip().splitlines() or ["(no output)"])[-1]
+        return failure + (done.stderr.strip().splitlines() or ["(no output)"])[-1]
     return None

@@ -31,7 +31,7 @@ from pydantic import BaseModel
 
 from cards.store import CardStore
 from navlab.lab.anchors import anchor_config, parse_anchor
-from navlab.lab import components
+from navlab.lab import components, plugin_check
 from navlab.lab.envelope import Check, EnvelopeReport, check
 from navlab.sim.errors import NavlabError
 from navlab.lab.jobs import Job, JobQueue
@@ -161,7 +161,12 @@ class NavLab:
         report.checks.append(Check(name="plugins_import", passed=not problems,
                                    why="; ".join(problems) or "every plugin imports cleanly (checked in a separate "
                                                               "process)"))
-        report.passed = report.passed and not problems
+        # run the plugins' encoders / reward terms on abstract inputs (jailed), once they import at all
+        shapes = plugin_check.problems(self.workspaces.path(card_id), self.root) if not problems else []
+        report.checks.append(Check(name="plugins_shapes", passed=not shapes,
+                                   why="; ".join(shapes) or "plugin encoders and reward terms return the expected "
+                                                            "shapes (run on abstract inputs in the sandbox)"))
+        report.passed = report.passed and not problems and not shapes
         return report
 
     def review(self, card_id: str, decision: str, notes: str, reviewer: str) -> Review:

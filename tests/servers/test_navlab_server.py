@@ -170,6 +170,16 @@ async def test_dashboard_resource(lab):
     assert text.startswith("# navlab dashboard") and "queued: 0" in text
 
 
+async def test_plugin_api_resource(lab):
+    lab.mkdir(parents=True)
+    server = build_server("navlab", ServerConfig.create(lab=lab, role="experiment-builder"))
+    async with Client(server.mcp) as client:
+        listed = {str(r.uri) for r in (await client.list_resources()).resources}
+        text = (await client.read_resource("navlab://plugin-api")).contents[0].text
+    assert "navlab://plugin-api" in listed
+    assert text.startswith("# navlab plugin API") and "## Encoder" in text and "## Reward term" in text
+
+
 async def test_card_verify_cross_checks_the_launch_recorded_in_navlab(lab):
     import json
     import sqlite3

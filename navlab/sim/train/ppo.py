@@ -160,16 +160,9 @@ def default_config(privileged: bool = False) -> PPOConfig:
 
 
 #: Plugin reward terms of this process: name -> term(step) -> [B], a pure JAX function of the step's
-#: quantities (:data:`STEP_QUANTITIES`). The lab fills it in the job process (navlab.lab.trainers).
+#: quantities (keys: navlab.sim.step_quantities.STEP_QUANTITIES, filled in transition_reward_terms).
+#: The lab fills this mapping in the job process (navlab.lab.trainers.install_plugins).
 PLUGIN_REWARD_TERMS: dict[str, Callable[[dict], jax.Array]] = {}
-#: What a plugin reward term's ``step`` dict holds (all float32, B envs).
-STEP_QUANTITIES = {
-    "obs": "[B, 75] observation before the step", "next_obs": "[B, 75] observation after it",
-    "command": "[B, 3] command applied (vx, vy, vyaw)", "prev_command": "[B, 3] the command before it",
-    "goal_dist": "[B] metres to the goal before", "next_goal_dist": "[B] metres after",
-    "reached": "[B] 1 if the goal was reached", "collided": "[B] 1 on a collision", "fell": "[B] 1 on a fall",
-    "time_to_collision": "[B] seconds at the commanded velocity (≤ 10)", "stuck": "[B] 1 if barely moving",
-}
 
 
 def plugin_reward_terms(step: dict, plugin_rewards: tuple[tuple[str, float], ...]) -> dict[str, jax.Array]:

@@ -1,0 +1,24 @@
+"""The agent-facing plugin API: one Markdown document, served as the MCP resource navlab://plugin-api.
+
+The text lives in plugin_api.md; the worked examples are the shipped (and tested) files of
+examples/plugins, appended verbatim so the document never drifts from code that runs. Imports no JAX.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from navlab.sim.step_quantities import STEP_QUANTITIES
+
+HERE = Path(__file__).parent
+EXAMPLES = HERE / "examples" / "plugins"
+
+
+def document() -> str:
+    """The plugin API as Markdown, with every shipped example file."""
+    rows = (f"| `{k}` | {v.split('] ', 1)[0]}] | {v.split('] ', 1)[1]} |" for k, v in STEP_QUANTITIES.items())
+    table = "\n".join(rows)
+    text = (HERE / "plugin_api.md").read_text(encoding="utf-8").replace("STEP_QUANTITIES_TABLE", table)
+    for path in sorted(EXAMPLES.glob("*.py")):
+        text += f"\n### {path.name}\n\n```python\n{path.read_text(encoding='utf-8').rstrip()}\n```\n"
+    return text
