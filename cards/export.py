@@ -14,6 +14,9 @@ def card_markdown(card: Card) -> str:
     h = card.header
     out = [f"# {card.card_id}: {h.title}", "",
            f"stream `{h.stream}` · batch {h.batch} · arm `{h.arm or '—'}` · parent `{h.parent}` · stage **{card.stage}**"]
+    out.append(f"result class **{card.result_class}**"
+               + (" (a frozen checkpoint evaluated under inference-time filters; nothing was trained)"
+                  if card.result_class == "inference-time" else ""))
     if h.proposal_id:
         out.append(f"proposal `{h.proposal_id}`")
     if h.workspace:
@@ -49,6 +52,10 @@ def card_markdown(card: Card) -> str:
         for s in r.seeds:
             out.append(f"| {s.seed} | " + " | ".join(_f(d.success_pct, 1) for d in s.densities)
                        + f" | {_f(s.composite)} | `{s.provenance.job_id}` |")
+        for s in r.seeds:
+            if (f := s.provenance.frozen_checkpoint) is not None:
+                out.append(f"\nSeed {s.seed} evaluated the frozen checkpoint of `{f.card_id}` seed {f.seed} "
+                           f"(hash `{f.checkpoint_hash[:16]}`)")
         st = r.statistics
         if st:
             b, t = st.composite.bootstrap_ci, st.composite.t_ci

@@ -253,12 +253,22 @@ class Expectation(_In):
 # ---------------------------------------------------------------- part 5: results
 
 
+class FrozenCheckpointRef(_In):
+    """The frozen checkpoint an inference-time card evaluated: another card's seed, by its hash."""
+
+    card_id: Id
+    seed: int = Field(ge=0)
+    checkpoint_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
+
+
 class Provenance(_In):
-    """Where results came from: the evaluation job, the checkpoint, the evaluation configuration."""
+    """Where results came from: the evaluation job, the checkpoint, the evaluation configuration, and
+    for an inference-time card the frozen checkpoint it reused (absent on trained results and old cards)."""
 
     job_id: Id
     checkpoint_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
     eval_config_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
+    frozen_checkpoint: FrozenCheckpointRef | None = None
 
 
 class DensityOutcome(_In):
@@ -366,9 +376,14 @@ class NoteSpec(_In):
     job_id: Id | None = None
 
 
+ResultClass = Literal["trained", "inference-time"]
+RESULT_CLASSES: tuple[str, ...] = ("trained", "inference-time")
+
+
 class Launch(_Out):
     job_id: str
     at: str
+    result_class: ResultClass | None = None
 
 
 class Results(_Out):
@@ -444,6 +459,8 @@ class Card(_Out):
     planning_hash: str | None = None
     frozen_at: str | None = None
     launches: list[Launch] = Field(default_factory=list)
+    result_class: ResultClass = Field("trained", description="set by the first launch: 'inference-time' when the "
+                                      "card evaluates a frozen checkpoint under filters and trains nothing")
     results: Results = Field(default_factory=Results)
     analysis: list[AnalysisRound] = Field(default_factory=list)
     register_turn: Register | None = None

@@ -61,6 +61,8 @@ def fold(state: dict, event: dict) -> dict:
     elif kind == "frozen":
         s["stage"], s["planning_hash"], s["frozen_at"] = "frozen", p["planning_hash"], event["at"]
     elif kind == "launched":
+        if p.get("result_class") and "result_class" not in s:  # the first launch that names it sets it, once
+            s["result_class"] = p["result_class"]
         if s["stage"] == "frozen":
             s["stage"] = "running"
     elif kind == "results_recorded":
@@ -281,7 +283,7 @@ def to_card(
         state = fold(state, e)
         k, p = e["kind"], e["payload"]
         if k == "launched":
-            launches.append(Launch(job_id=p["job_id"], at=e["at"]))
+            launches.append(Launch(job_id=p["job_id"], at=e["at"], result_class=p.get("result_class")))
         elif k == "results_recorded":
             r = p["result"]
             dens = [DensityOutcome.model_validate(d) for d in r["densities"]]
@@ -314,6 +316,7 @@ def to_card(
         design=Design.model_validate(plan["design"]) if "design" in plan else None,
         expectation=Expectation.model_validate(plan["expectation"]) if "expectation" in plan else None,
         planning_hash=state["planning_hash"], frozen_at=state["frozen_at"], launches=launches, results=results,
+        result_class=state.get("result_class", "trained"),
         analysis=rounds, register_turn=register, amendments=amendments,
         created_at=events[0]["at"], updated_at=events[-1]["at"], event_count=len(events), head_hash=events[-1]["hash"],
     )

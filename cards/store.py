@@ -26,7 +26,8 @@ from cards.errors import (
 from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, CardSummary, Design, Event, Expectation, Export, Interval,
     Lineage, LineageStep, Motivation, Note, NoteSpec, Progression, ProgressionRow, Proposal, ProposalSpec,
-    Provenance, Register, SearchHit, SearchPage, SeedResult, Stream, StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec,
+    Provenance, RESULT_CLASSES, Register, SearchHit, SearchPage, SeedResult, Stream, StreamAnchor, StreamNote,
+    StreamNoteSpec, StreamSpec,
     VerdictReport, VerifyReport,
 )
 from cards.projection import (
@@ -358,14 +359,22 @@ class CardStore:
             self._append_card(card_id, state, "frozen", {"planning_hash": planning_hash(parts)}, "freeze")
         return self.get(card_id)
 
-    def record_launch(self, card_id: str, job_id: str) -> Card:
-        """Record a training/evaluation launch (job id); moves 'frozen' to 'running'."""
+    def record_launch(self, card_id: str, job_id: str, result_class: str | None = None) -> Card:
+        """Record a training/evaluation launch (job id); moves 'frozen' to 'running'. `result_class`
+        ('trained' | 'inference-time') is set by the first launch that names it and never changes."""
         require_id(job_id, "job_id")
+        if result_class is not None and result_class not in RESULT_CLASSES:
+            raise InvalidInput(f"result_class {result_class!r} is not one of {list(RESULT_CLASSES)}")
         with dbm.transaction(self.db):
             state = self._card_write(card_id)
             self._require_stage(card_id, state, ("frozen", "running", "evaluated", "analysed"),
                                 "launches are recorded after freeze and before the register turn; freeze the card first")
-            self._append_card(card_id, state, "launched", {"job_id": job_id})
+            recorded = state.get("result_class")
+            if result_class is not None and recorded is not None and recorded != result_class:
+                raise StageViolation(f"card {card_id!r} was launched as {recorded!r}; a launch cannot make it "
+                                     f"{result_class!r} (the result class is fixed at the first launch)")
+            payload = {"job_id": job_id} | ({"result_class": result_class} if result_class else {})
+            self._append_card(card_id, state, "launched", payload)
         return self.get(card_id)
 
     def record_results(self, card_id: str, result: SeedResult | dict, *, provenance: Provenance | dict | None) -> Card:

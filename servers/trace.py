@@ -45,7 +45,8 @@ def trace(lab_root: str | Path, card_id: str) -> str:
     design = card.design
     lines.append(f"3. card {card_id}: parent {card.header.parent}; axis "
                  f"{design.axis.name + ': ' + design.axis.from_ + ' -> ' + design.axis.to if design else '(none)'}; "
-                 f"frozen {card.frozen_at or 'not yet'} (planning hash {str(card.planning_hash)[:16]})")
+                 f"frozen {card.frozen_at or 'not yet'} (planning hash {str(card.planning_hash)[:16]}); "
+                 f"result class {card.result_class}")
     jobs, _ = queue.list(card_id=card_id, limit=1000)
     for job in reversed(jobs):
         lines.append(f"4. job {job.id} {job.kind} seed {job.spec.get('seed', '-')}: {job.state}"
@@ -53,7 +54,9 @@ def trace(lab_root: str | Path, card_id: str) -> str:
     for seed in card.results.seeds:
         p = seed.provenance
         lines.append(f"5. results seed {seed.seed}: composite {seed.composite:.2f} (job {p.job_id}, checkpoint "
-                     f"{p.checkpoint_hash[:12]}, evaluation {p.eval_config_hash[:12]})")
+                     f"{p.checkpoint_hash[:12]}, evaluation {p.eval_config_hash[:12]})"
+                     + (f"; inference-time: frozen checkpoint of {p.frozen_checkpoint.card_id} seed "
+                        f"{p.frozen_checkpoint.seed}" if p.frozen_checkpoint else ""))
     if card.results.verdict:
         lines.append(f"   verdict: {card.results.verdict.verdict} — {card.results.verdict.reason}")
     for rnd in card.analysis:

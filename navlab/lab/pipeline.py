@@ -17,6 +17,11 @@ import numpy as np
 from navlab.lab.trainers import (load_policy, offline_data, online_env_config, policy_spec, trainer_config,
                                  trainer_module)
 from navlab.lab.workspace import ONLINE, ExperimentConfig
+from navlab.sim.errors import NavlabError
+
+
+class FrozenCheckpointChanged(NavlabError):
+    """An inference-time evaluation whose frozen checkpoint no longer hashes as at launch."""
 
 
 def generate_data(ctx) -> dict:
@@ -122,9 +127,22 @@ def evaluate(ctx) -> dict:
     from navlab.sim.evaluation import evaluate as sweep
 
     exp = ExperimentConfig.model_validate(ctx.spec["config"])
-    trained = ctx.result_of(ctx.spec["train_job"])
+    frozen = ctx.spec.get("frozen")
+    checkpoint = frozen["checkpoint"] if frozen else ctx.result_of(ctx.spec["train_job"])["checkpoint"]
     ctx.progress(0.05, "compiling the evaluation sweep")
-    policy_fn, params, checkpoint_hash = load_policy(exp, trained["checkpoint"])
+    try:
+        policy_fn, params, checkpoint_hash = load_policy(exp, checkpoint)
+    except NavlabError as exc:  # a file whose bytes fail its own hash, or gone
+        if not frozen:
+            raise
+        raise FrozenCheckpointChanged(f"frozen checkpoint of card {frozen['card']!r} seed {frozen['seed']} cannot "
+                                      f"be used: {exc}; no result was written") from None
+    if frozen and checkpoint_hash != frozen["checkpoint_hash"]:
+        raise FrozenCheckpointChanged(
+            f"frozen checkpoint {checkpoint} (card {frozen['card']!r} seed {frozen['seed']}) now hashes to "
+            f"{checkpoint_hash[:16]}…, not the {frozen['checkpoint_hash'][:16]}… recorded when the card was "
+            "launched: the file changed; no result was written. Restore the file, or re-plan the card on another "
+            "seed or a retrained checkpoint")
     episodes = int(ctx.spec.get("episodes", 100))
     result = sweep(policy_fn, params, episodes=episodes, body=exp.body)
     (ctx.run_dir / "evaluation.json").write_text(json.dumps(result.to_dict(), indent=1, sort_keys=True))
@@ -133,13 +151,14 @@ def evaluate(ctx) -> dict:
     ctx.artefact(ctx.run_dir / "outcomes.npy", "outcomes")
     card_id = ctx.spec.get("card_id")
     if card_id:
-        record_in_card(ctx, card_id, int(ctx.spec["seed"]), result, episodes, checkpoint_hash)
+        record_in_card(ctx, card_id, int(ctx.spec["seed"]), result, episodes, checkpoint_hash, frozen)
     ctx.progress(1.0, f"composite {result.composite:.2f}")
     return {"composite": result.composite, "per_density": result.to_dict()["per_density"],
             "eval_hash": result.eval_hash, "checkpoint_hash": checkpoint_hash}
 
 
-def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoint_hash: str) -> None:
+def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoint_hash: str,
+                   frozen: dict | None = None) -> None:
     densities = []
     for density, rates in sorted(result.per_density.items()):
         n = int(rates.get("episodes", episodes))
@@ -149,7 +168,9 @@ def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoi
         densities.append({"density": float(density), "episodes": n, **counts})
     ctx.record_results(card_id, {"seed": seed, "densities": densities},
                        provenance={"job_id": ctx.job.id, "checkpoint_hash": checkpoint_hash,
-                                   "eval_config_hash": result.eval_hash})
+                                   "eval_config_hash": result.eval_hash}
+                       | ({"frozen_checkpoint": {"card_id": frozen["card"], "seed": frozen["seed"],
+                                                 "checkpoint_hash": frozen["checkpoint_hash"]}} if frozen else {}))
 
 
 def diagnose(ctx) -> dict:

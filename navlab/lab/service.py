@@ -31,7 +31,7 @@ from pydantic import BaseModel
 
 from cards.store import CardStore
 from navlab.lab.anchors import anchor_config, parse_anchor
-from navlab.lab import components
+from navlab.lab import components, frozen
 from navlab.lab.envelope import Check, EnvelopeReport, check
 from navlab.sim.errors import NavlabError
 from navlab.lab.jobs import Job, JobQueue
@@ -115,8 +115,12 @@ class NavLab:
         config = self.workspaces.set_config(card_id, changes)
         try:
             components.check_names(config, self.workspaces.path(card_id))
-        except components.ComponentError:
+            if config.inference_time:
+                frozen.resolve(self.cards, self.queue, config)
+        except (components.ComponentError, WorkspaceError) as exc:
             self.workspaces.write_config(card_id, before)
+            if isinstance(exc, WorkspaceError):
+                raise WorkspaceError(f"{exc}; nothing was written") from None
             raise
         return config
 
@@ -162,6 +166,15 @@ class NavLab:
                                    why="; ".join(problems) or "every plugin imports cleanly (checked in a separate "
                                                               "process)"))
         report.passed = report.passed and not problems
+        config = self.workspaces.config(card_id)
+        if config.inference_time:
+            try:
+                why, ok = (f"frozen checkpoint found and its hash matches: "
+                           f"{frozen.resolve(self.cards, self.queue, config)['checkpoint_hash'][:16]}…"), True
+            except WorkspaceError as exc:
+                why, ok = str(exc), False
+            report.checks.append(Check(name="frozen_checkpoint", passed=ok, why=why))
+            report.passed = report.passed and ok
         return report
 
     def review(self, card_id: str, decision: str, notes: str, reviewer: str) -> Review:
@@ -186,7 +199,7 @@ class NavLab:
     # -- launching -----------------------------------------------------------------------------------
 
     def _dataset_job(self, card_id: str, config: ExperimentConfig) -> str | None:
-        if config.paradigm not in WITH_DATASET:
+        if config.paradigm not in WITH_DATASET or config.inference_time:  # inference-time: nothing is trained
             return None
         spec = {**config.dataset.model_dump(), "body": config.body}  # demonstrations on the card's body
         key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
@@ -198,12 +211,24 @@ class NavLab:
         return self.queue.submit("generate-data", spec, card_id=card_id).id
 
     def _seed_jobs(self, card_id: str, config: ExperimentConfig, seed: int, data_job: str | None) -> list[Job]:
+        if config.inference_time:
+            return [self._frozen_evaluate_job(card_id, config, seed)]
         base = {"card_id": card_id, "seed": seed, "config": config.model_dump(mode="json"),
                 "workspace": str(self.workspaces.path(card_id)), "data_job": data_job}
         train = self.queue.submit("train", base, card_id=card_id, depends_on=[data_job] if data_job else [])
         evaluate = self.queue.submit("evaluate", {**base, "train_job": train.id}, card_id=card_id,
                                      depends_on=[train.id])
         return [train, evaluate]
+
+    def _frozen_evaluate_job(self, card_id: str, config: ExperimentConfig, seed: int) -> Job:
+        """An inference-time seed: one evaluate job of the frozen checkpoint (its own network config)
+        under this card's filters; the job checks the checkpoint's hash again before it loads it."""
+        ref = frozen.resolve(self.cards, self.queue, config)
+        exp = {**ref["config"], "filters": [f.model_dump(mode="json") for f in config.filters]}
+        spec = {"card_id": card_id, "seed": seed, "config": exp, "workspace": str(self.workspaces.path(card_id)),
+                "data_job": None, "train_job": ref["train_job"],
+                "frozen": {k: ref[k] for k in ("card", "seed", "checkpoint", "checkpoint_hash")}}
+        return self.queue.submit("evaluate", spec, card_id=card_id)
 
     def _require_launchable(self, card_id: str) -> ExperimentConfig:
         status = self.approval(card_id)
@@ -230,7 +255,7 @@ class NavLab:
         data_job = self._dataset_job(card_id, config)
         jobs = ([self.queue.get(data_job)] if data_job else []) + self._seed_jobs(card_id, config, seeds[0], data_job)
         for job in jobs:
-            self.cards.record_launch(card_id, job.id)
+            self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config))
         self._anchor_in_jobs(jobs, card.planning_hash, card.head_hash)
         self._content_in_jobs(card_id, jobs)
         return Launched(card_id=card_id, seeds=[seeds[0]], jobs=[self.queue.get(j.id) for j in jobs],
@@ -281,7 +306,9 @@ class NavLab:
             raise LaunchError(f"card {card_id!r} cratered: {crater}; replicates are refused (the operator may "
                               "override)")
         done = {s.seed for s in card.results.seeds}
-        queued = {j.spec.get("seed") for j in self.queue.list(card_id=card_id, limit=1000)[0] if j.kind == "train"}
+        # A trained seed is queued with its train job; an inference-time one with its (only) evaluate job.
+        queued = {j.spec.get("seed") for j in self.queue.list(card_id=card_id, limit=1000)[0]
+                  if j.kind == "train" or (j.kind == "evaluate" and j.spec.get("frozen"))}
         todo = [s for s in seeds[1:] if s not in done and s not in queued]
         if not todo:
             raise LaunchError(f"card {card_id!r}: every planned seed is evaluated or queued already")
@@ -289,7 +316,7 @@ class NavLab:
         data_job = self._dataset_job(card_id, config)
         jobs = [j for seed in todo for j in self._seed_jobs(card_id, config, seed, data_job)]
         for job in jobs:
-            self.cards.record_launch(card_id, job.id)
+            self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config))
         self._content_in_jobs(card_id, jobs)
         jobs = [self.queue.get(j.id) for j in jobs]
         return Launched(card_id=card_id, seeds=todo, jobs=jobs, planning_hash=card.planning_hash,

@@ -25,7 +25,8 @@ from pathlib import Path
 from typing import Any, Literal
 
 import tomli_w
-from pydantic import BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator
+from pydantic import (BaseModel, ConfigDict, Field, ValidationError, ValidationInfo, field_validator,
+                      model_validator)
 
 from navlab.sim.errors import ConfigError, NavlabError
 from navlab.sim.filter_configs import FILTER_CONFIGS, filter_config
@@ -105,6 +106,16 @@ class FilterSpec(BaseModel):
         return v
 
 
+class FrozenCheckpoint(BaseModel):
+    """An inference-time card's policy: the checkpoint another card trained for one evaluated seed.
+    That it exists and hashes as the card recorded is checked against the lab (`navlab.lab.frozen`)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    card: str = Field(description="the card whose trained checkpoint is reused, e.g. 'pil-control-b1'")
+    seed: int = Field(ge=0, description="an evaluated seed of that card")
+
+
 class ExperimentConfig(BaseModel):
     """What one card trains and evaluates. Free fields are free; pinned ones are checked by the envelope."""
 
@@ -121,6 +132,20 @@ class ExperimentConfig(BaseModel):
     controller: dict[str, float] = Field(default_factory=dict, description="Pure Pursuit parameters (trajectory)")
     filters: list[FilterSpec] = Field(default_factory=list, description="inference-time filters, in order")
     seeds: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, max_length=10)
+    frozen: FrozenCheckpoint | None = Field(None, description="set: an inference-time card — no data or train "
+                                            "job; the frozen checkpoint is evaluated under `filters`")
+
+    @model_validator(mode="after")
+    def _inference_time_needs_a_filter(self) -> ExperimentConfig:
+        if self.frozen is not None and not self.filters:
+            raise ValueError(f"frozen = {{card = {self.frozen.card!r}, seed = {self.frozen.seed}}} makes an "
+                             "inference-time card, which needs at least one filter (e.g. filters = [{name = "
+                             "'collision-cone'}]); add a filter, or remove `frozen` to train the card")
+        return self
+
+    @property
+    def inference_time(self) -> bool:
+        return self.frozen is not None
 
 
 class FileInfo(BaseModel):
