@@ -87,11 +87,19 @@ def card_markdown(card: Card) -> str:
 
 
 def progression_markdown(prog: Progression) -> str:
-    out = ["| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
-    for r in prog.rows:
-        comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
-        delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"
-        out.append(f"| {r.batch} | {r.card_id} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
+    """Trained cards, then inference-time ones in their own table: the two classes are not ranked together."""
+    out: list[str] = []
+    for cls in ("trained", "inference-time"):
+        rows = [r for r in prog.rows if r.result_class == cls]
+        if cls == "inference-time":
+            if not rows:
+                break
+            out += ["", "Inference-time cards (a frozen checkpoint under filters; not ranked with trained cards):", ""]
+        out += ["| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
+        for r in rows:
+            comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
+            delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"
+            out.append(f"| {r.batch} | {r.card_id} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
     return "\n".join(out)
 
 

@@ -545,6 +545,8 @@ class ProgressionRow(_Out):
     reference_composite: float | None
     delta: float | None
     verdict: Verdict | None
+    result_class: ResultClass = Field("trained", description="'inference-time' rows are ranked apart from trained "
+                                      "ones: a filter over a frozen checkpoint is not a trained result")
 
 
 class Progression(_Out):

@@ -674,6 +674,7 @@ class CardStore:
             "ORDER BY batch, card_id", (stream,)
         ).fetchall()
         means = {r[0]: r[9] for r in rows}
+        inference = self._inference_time_cards(stream)
         out, states, memo = [], {}, {stream: anchor}
         for cid, batch, arm, title, parent, stage, axis, clause_text, n_seeds, mean, std, lo, hi, inputs, cached, cached_ref in rows:
             clause = clause_from_text(clause_text)
@@ -692,9 +693,15 @@ class CardStore:
                 composite_mean=mean, composite_std=std, ci_low=lo, ci_high=hi,
                 reference=ref_label, reference_composite=ref_comp,
                 delta=mean - ref_comp if mean is not None and ref_comp is not None else None,
-                verdict=v,
+                verdict=v, result_class="inference-time" if cid in inference else "trained",
             ))
         return Progression(stream=stream, anchor_composite=anchor_comp, rows=out)
+
+    def _inference_time_cards(self, stream: str) -> set[str]:
+        """Cards of the stream whose launch recorded result_class 'inference-time' (one query, no state decoded)."""
+        return {r[0] for r in self.conn.execute(
+            "SELECT DISTINCT e.subject FROM events e JOIN cards c ON c.card_id = e.subject WHERE c.stream = ? "
+            "AND e.kind = 'launched' AND json_extract(e.payload, '$.result_class') = 'inference-time'", (stream,))}
 
     # ------------------------------------------------------------------ export
 

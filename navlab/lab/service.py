@@ -418,8 +418,11 @@ class NavLab:
         lines += ["", "## Latest results", ""]
         for stream in self.cards.list_streams():
             rows = [r for r in self.cards.progression(stream.name).rows if r.composite_mean is not None]
-            if rows:
-                r = rows[-1]
-                lines.append(f"- {stream.name}: {r.card_id} composite {r.composite_mean:.1f} "
-                             f"({r.n_seeds} seed{'s' if r.n_seeds != 1 else ''}), verdict {r.verdict}")
+            for cls in ("trained", "inference-time"):  # the latest of each class: never one ranking of both
+                of_class = [r for r in rows if r.result_class == cls]
+                if of_class:
+                    r = of_class[-1]
+                    lines.append(f"- {stream.name}{' (inference-time)' if cls != 'trained' else ''}: {r.card_id} "
+                                 f"composite {r.composite_mean:.1f} ({r.n_seeds} seed{'s' if r.n_seeds != 1 else ''}), "
+                                 f"verdict {r.verdict}")
         return "\n".join(lines) + "\n"

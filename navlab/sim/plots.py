@@ -14,6 +14,15 @@ import matplotlib.pyplot as plt  # noqa: E402
 from navlab.sim.config import EVAL_DENSITIES  # noqa: E402
 
 
+def profile_label(card) -> str:
+    """A card's legend entry; an inference-time card (a frozen checkpoint under filters) is a different
+    class of result from a trained one, and says so."""
+    stats = card.results.statistics
+    inference = getattr(card, "result_class", "trained") == "inference-time"
+    return (f"{card.card_id}{' [inference-time]' if inference else ''} ({stats.composite.mean:.1f}, "
+            f"{stats.n_seeds} seed{'s' * (stats.n_seeds != 1)})")
+
+
 def density_profile_png(cards, anchor, out_dir: Path) -> Path:
     """Success % per evaluation density for each card (mean over its seeds) and the stream anchor."""
     out_dir.mkdir(parents=True, exist_ok=True)
@@ -28,8 +37,9 @@ def density_profile_png(cards, anchor, out_dir: Path) -> Path:
         if stats is None:
             continue
         ys = [stats.per_density_mean.get(d, float("nan")) for d in EVAL_DENSITIES]
-        ax.plot(xs, ys, marker="o",
-                label=f"{card.card_id} ({stats.composite.mean:.1f}, {stats.n_seeds} seed{'s' * (stats.n_seeds != 1)})")
+        inference = getattr(card, "result_class", "trained") == "inference-time"
+        ax.plot(xs, ys, marker="^" if inference else "o", linestyle="-." if inference else "-",
+                label=profile_label(card))
     ax.set_xlabel("tree density δ (trees / m²)")
     ax.set_ylabel("success (%)")
     ax.set_ylim(0, 100)

@@ -14,6 +14,7 @@ from navlab.lab import trainers
 from navlab.lab.jobs import JobQueue
 from navlab.lab.service import NavLab
 from navlab.sim.checkpoints import save_checkpoint
+from navlab.sim.plots import profile_label
 from servers.trace import trace
 from tests.navlab.diag_support import finished_train_job, run_in_process, tiny_config, tiny_params
 from tests.servers.test_navlab_server import PLANNING, Roles, make_card
@@ -86,6 +87,18 @@ async def test_an_inference_time_card_launches_evaluate_jobs_only_and_is_marked(
     assert "result class **trained**" in card_markdown(store.get(TRAINED))
     chain = trace(lab, CARD)
     assert "result class inference-time" in chain and f"frozen checkpoint of {TRAINED} seed 0" in chain
+    # Rankings keep the classes apart: the progression marks the row, the stream export and dashboard split them.
+    rows = {r.card_id: r.result_class for r in store.progression("pil-control").rows}
+    assert rows == {TRAINED: "trained", CARD: "inference-time"}
+    stream = store.export_stream("pil-control", format="markdown").content
+    trained_table, inference_table = stream.split("Inference-time cards")
+    assert TRAINED in trained_table and f"| {CARD} |" not in trained_table and f"| {CARD} |" in inference_table
+    dashboard = NavLab(lab, store).dashboard()
+    assert f"- pil-control: {TRAINED}" in dashboard and f"- pil-control (inference-time): {CARD}" in dashboard
+    assert profile_label(card) == f"{CARD} [inference-time] ({seed.composite:.1f}, 1 seed)"
+    assert "[inference-time]" not in profile_label(store.get(TRAINED))
+    plot = await R.call("experiment-initial-analyzer", "nav_plot_profile", card_ids=[TRAINED, CARD])
+    assert not plot.is_error and plot.content[0].type == "image"
     # Replicates are evaluate jobs too; a later launch cannot change the class.
     replicates = NavLab(lab, store).launch_replicates(CARD, override=True)  # the operator's override (a crater)
     assert [j.kind for j in replicates.jobs] == ["evaluate", "evaluate"] and replicates.seeds == [1, 2]
