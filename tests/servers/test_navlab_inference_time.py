@@ -12,6 +12,7 @@ import pytest
 from cards.export import card_markdown
 from navlab.lab import trainers
 from navlab.lab.jobs import JobQueue
+from navlab.lab.jobs.worker import Worker
 from navlab.lab.service import NavLab
 from navlab.sim.checkpoints import save_checkpoint
 from navlab.sim.plots import profile_label
@@ -135,3 +136,18 @@ async def test_config_time_refusals_name_the_problem(lab):
                     changes={"frozen": {"card": TRAINED, "seed": 0}, "filters": [CONE]})
     config = await R.ok("experiment-builder", "nav_workspace_get", card_id=CARD)
     assert config["config"].get("frozen") is None and config["config"]["filters"] == []  # nothing was written
+
+
+async def test_a_worker_runs_the_inference_time_evaluation(lab):
+    """The same evaluate job in a worker's own job process (the server never loads the checkpoint)."""
+    R, store, queue, train = await inference_card(lab)
+    await R.ok("experiment-builder", "nav_config_set", card_id=CARD,
+               changes={"frozen": {"card": TRAINED, "seed": 0}, "filters": [CONE]})
+    await R.ok("code-reviewer", "nav_review", card_id=CARD, decision="approve", notes="ok")
+    [job] = (await R.ok("maintainer", "nav_launch", card_id=CARD))["jobs"]
+    queue.merge_spec(job["id"], {"episodes": 1})
+    assert Worker(lab, poll_s=0.05).run(max_jobs=1) == 1
+    done = queue.get(job["id"])
+    assert done.state == "succeeded", done.error
+    [seed] = store.get(CARD).results.seeds
+    assert seed.provenance.frozen_checkpoint.card_id == TRAINED
