@@ -67,6 +67,8 @@ def fold(state: dict, event: dict) -> dict:
             s["stage"] = "running"
     elif kind == "results_recorded":
         r = p["result"]
+        if (frozen := (p.get("provenance") or {}).get("frozen_checkpoint")) is not None:
+            s["frozen_card"] = frozen["card_id"]  # an inference-time card's matched control (see `reference_of`)
         s["seeds"][str(r["seed"])] = {
             "k": [d["success"] for d in r["densities"]],
             "n": [d["episodes"] for d in r["densities"]],
@@ -89,6 +91,15 @@ def fold(state: dict, event: dict) -> dict:
 @lru_cache(maxsize=4096)
 def _clause(text: str) -> FalsificationClause:
     return FalsificationClause.model_validate_json(text)
+
+
+def reference_of(clause: FalsificationClause | None, parent: str,
+                 frozen_card: str | None) -> tuple[FalsificationClause | None, str]:
+    """(clause, parent) a verdict compares against. An inference-time card's 'parent' or 'anchor' reference
+    is the card whose frozen checkpoint it evaluated: the same policy without the filter, its matched control."""
+    if clause is None or frozen_card is None or clause.reference not in ("parent", "anchor"):
+        return clause, parent
+    return clause.model_copy(update={"reference": "parent"}), frozen_card
 
 
 def clause_of(state: dict) -> FalsificationClause | None:

@@ -31,7 +31,7 @@ from cards.models import (
     VerdictReport, VerifyReport,
 )
 from cards.projection import (
-    PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize,
+    PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize, reference_of,
     fold, new_state, planned_seeds, planning_hash, planning_parts, seed_custom, seed_success, to_card, verdict_inputs,
 )
 from cards.validate import check_text, coerce, require_id
@@ -540,15 +540,17 @@ class CardStore:
 
     def _verdict(self, state: dict) -> VerdictReport | None:
         h = state["header"]
-        return self.verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state))
+        clause, parent = reference_of(clause_of(state), h["parent"], state.get("frozen_card"))
+        return self.verdict_of(clause, state["stage"], h["stream"], parent, verdict_inputs(state))
 
     def _verdict_columns(self, state: dict) -> dict:
         """The verdict to cache with the card and the reference value it was computed against."""
-        clause, h = clause_of(state), state["header"]
+        h = state["header"]
+        clause, parent = reference_of(clause_of(state), h["parent"], state.get("frozen_card"))
         if clause is None or state["stage"] == "planning":
             return {"verdict": None, "verdict_reference": None}
-        ref = self._reference(clause, h["stream"], h["parent"], None)
-        v = self.verdict_of(clause, state["stage"], h["stream"], h["parent"], verdict_inputs(state), ref)
+        ref = self._reference(clause, h["stream"], parent, None)
+        v = self.verdict_of(clause, state["stage"], h["stream"], parent, verdict_inputs(state), ref)
         return {"verdict": v.verdict, "verdict_reference": ref[0]}
 
     def _cached_verdict(self, clause, stage: str, stream: str, parent: str, inputs: str, cached: str | None,
@@ -597,10 +599,12 @@ class CardStore:
         states: dict = {}
         memo: dict = {}
         items = []
+        frozen_cards = self._frozen_cards(stream)
         for cid, strm, batch, arm, title, parent, stg, at, clause, n_seeds, mean, inputs, cached, cached_ref in (
             self.conn.execute(sql + " ORDER BY stream, batch, card_id", args).fetchall()
         ):
-            v = self._cached_verdict(clause_from_text(clause), stg, strm, parent, inputs, cached, cached_ref, states, memo)
+            ref_clause, ref_parent = reference_of(clause_from_text(clause), parent, frozen_cards.get(cid))
+            v = self._cached_verdict(ref_clause, stg, strm, ref_parent, inputs, cached, cached_ref, states, memo)
             items.append(CardSummary(
                 card_id=cid, stream=strm, batch=batch, arm=arm, title=title, stage=stg,
                 verdict=v, composite_mean=mean, n_seeds=n_seeds, updated_at=at,
@@ -676,8 +680,9 @@ class CardStore:
         means = {r[0]: r[9] for r in rows}
         inference = self._inference_time_cards(stream)
         out, states, memo = [], {}, {stream: anchor}
+        frozen_cards = self._frozen_cards(stream)
         for cid, batch, arm, title, parent, stage, axis, clause_text, n_seeds, mean, std, lo, hi, inputs, cached, cached_ref in rows:
-            clause = clause_from_text(clause_text)
+            clause, parent = reference_of(clause_from_text(clause_text), parent, frozen_cards.get(cid))
             ref = clause.reference if clause else "anchor"
             target = clause.control_card if ref == "matched_control" else parent
             if ref in ("anchor", "none") or target == "anchor":
@@ -696,6 +701,14 @@ class CardStore:
                 verdict=v, result_class="inference-time" if cid in inference else "trained",
             ))
         return Progression(stream=stream, anchor_composite=anchor_comp, rows=out)
+
+    def _frozen_cards(self, stream: str | None) -> dict[str, str]:
+        """{inference-time card: the card whose frozen checkpoint it evaluated}, from its results' provenance."""
+        sql = ("SELECT DISTINCT e.subject, json_extract(e.payload, '$.provenance.frozen_checkpoint.card_id') FROM events e "
+               "JOIN cards c ON c.card_id = e.subject WHERE e.kind = 'results_recorded' "
+               "AND json_extract(e.payload, '$.provenance.frozen_checkpoint.card_id') IS NOT NULL")
+        rows = self.conn.execute(sql + " AND c.stream = ?", (stream,)) if stream else self.conn.execute(sql)
+        return dict(rows.fetchall())
 
     def _inference_time_cards(self, stream: str) -> set[str]:
         """Cards of the stream whose launch recorded result_class 'inference-time' (one query, no state decoded)."""

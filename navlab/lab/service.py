@@ -283,8 +283,11 @@ class NavLab:
         if record is None:
             return None
         reference = None
-        if card.header.parent != "anchor":
-            parent = self.cards.get(card.header.parent)
+        # An inference-time card is held against the card whose checkpoint it froze (its matched control).
+        frozen_from = next((s.provenance.frozen_checkpoint.card_id for s in card.results.seeds
+                            if s.provenance.frozen_checkpoint), None)
+        if frozen_from or card.header.parent != "anchor":
+            parent = self.cards.get(frozen_from or card.header.parent)
             reference = parent.results.statistics.composite.mean if parent.results.statistics else None
         else:
             anchor = self.cards.get_stream(card.header.stream).anchor

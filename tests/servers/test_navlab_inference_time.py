@@ -41,8 +41,7 @@ def trained_card(lab):
                  for d in (0.01, 0.02, 0.04, 0.08, 0.12, 0.16)]
     store.record_results(TRAINED, {"seed": 0, "densities": densities},
                          provenance={"job_id": evaluation.id, "checkpoint_hash": digest, "eval_config_hash": "0" * 16})
-    store.create_card({"stream": "pil-control", "batch": 2, "title": "cone filter on b1", "card_id": CARD,
-                       "parent": TRAINED})
+    store.create_card({"stream": "pil-control", "batch": 2, "title": "cone filter on b1", "card_id": CARD})
     store.write_planning(CARD, **PLANNING)
     return store, queue, train
 
@@ -88,9 +87,15 @@ async def test_an_inference_time_card_launches_evaluate_jobs_only_and_is_marked(
     assert "result class **trained**" in card_markdown(store.get(TRAINED))
     chain = trace(lab, CARD)
     assert "result class inference-time" in chain and f"frozen checkpoint of {TRAINED} seed 0" in chain
+    # Its 'anchor' reference is the frozen checkpoint's own card (the same policy, unfiltered).
+    assert store.get(CARD).header.parent == "anchor" and card.results.verdict.reference_value == 50.0
+    assert store.get(TRAINED).results.verdict.reference_value is None  # the stream has no anchor profile
     # Rankings keep the classes apart: the progression marks the row, the stream export and dashboard split them.
-    rows = {r.card_id: r.result_class for r in store.progression("pil-control").rows}
-    assert rows == {TRAINED: "trained", CARD: "inference-time"}
+    rows = {r.card_id: r for r in store.progression("pil-control").rows}
+    assert {c: r.result_class for c, r in rows.items()} == {TRAINED: "trained", CARD: "inference-time"}
+    assert rows[CARD].reference == TRAINED and rows[CARD].reference_composite == 50.0
+    assert [c.verdict for c in store.list_cards(stream="pil-control").items if c.card_id == CARD] == \
+        [card.results.verdict.verdict]
     stream = store.export_stream("pil-control", format="markdown").content
     trained_table, inference_table = stream.split("Inference-time cards")
     assert TRAINED in trained_table and f"| {CARD} |" not in trained_table and f"| {CARD} |" in inference_table
