@@ -89,9 +89,9 @@ def card_markdown(card: Card) -> str:
 def progression_markdown(prog: Progression) -> str:
     """Trained cards, then inference-time ones in their own table: the two classes are not ranked together."""
     out: list[str] = []
-    for cls in ("trained", "inference-time"):
-        rows = [r for r in prog.rows if r.result_class == cls]
-        if cls == "inference-time":
+    for apart in (False, True):
+        rows = [r for r in prog.rows if r.ranked_apart == apart]
+        if apart:
             if not rows:
                 break
             out += ["", "Inference-time cards (a frozen checkpoint under filters; not ranked with trained cards):", ""]
@@ -99,7 +99,8 @@ def progression_markdown(prog: Progression) -> str:
         for r in rows:
             comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
             delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"
-            out.append(f"| {r.batch} | {r.card_id} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
+            mark = " (inference-time)" if r.result_class == "inference-time" and not apart else ""
+            out.append(f"| {r.batch} | {r.card_id}{mark} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
     return "\n".join(out)
 
 

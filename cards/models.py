@@ -547,6 +547,11 @@ class ProgressionRow(_Out):
     verdict: Verdict | None
     result_class: ResultClass = Field("trained", description="'inference-time' rows are ranked apart from trained "
                                       "ones: a filter over a frozen checkpoint is not a trained result")
+    mix_with_trained: bool = Field(False, description="an inference-time card that asked to be ranked with trained ones")
+
+    @property
+    def ranked_apart(self) -> bool:
+        return self.result_class == "inference-time" and not self.mix_with_trained
 
 
 class Progression(_Out):

@@ -359,9 +359,11 @@ class CardStore:
             self._append_card(card_id, state, "frozen", {"planning_hash": planning_hash(parts)}, "freeze")
         return self.get(card_id)
 
-    def record_launch(self, card_id: str, job_id: str, result_class: str | None = None) -> Card:
+    def record_launch(self, card_id: str, job_id: str, result_class: str | None = None,
+                      mix_with_trained: bool = False) -> Card:
         """Record a training/evaluation launch (job id); moves 'frozen' to 'running'. `result_class`
-        ('trained' | 'inference-time') is set by the first launch that names it and never changes."""
+        ('trained' | 'inference-time') is set by the first launch that names it and never changes;
+        `mix_with_trained` (inference-time only) ranks the card with trained cards."""
         require_id(job_id, "job_id")
         if result_class is not None and result_class not in RESULT_CLASSES:
             raise InvalidInput(f"result_class {result_class!r} is not one of {list(RESULT_CLASSES)}")
@@ -373,7 +375,8 @@ class CardStore:
             if result_class is not None and recorded is not None and recorded != result_class:
                 raise StageViolation(f"card {card_id!r} was launched as {recorded!r}; a launch cannot make it "
                                      f"{result_class!r} (the result class is fixed at the first launch)")
-            payload = {"job_id": job_id} | ({"result_class": result_class} if result_class else {})
+            payload = ({"job_id": job_id} | ({"result_class": result_class} if result_class else {})
+                       | ({"mix_with_trained": True} if mix_with_trained and result_class == "inference-time" else {}))
             self._append_card(card_id, state, "launched", payload)
         return self.get(card_id)
 
@@ -678,7 +681,7 @@ class CardStore:
             "ORDER BY batch, card_id", (stream,)
         ).fetchall()
         means = {r[0]: r[9] for r in rows}
-        inference = self._inference_time_cards(stream)
+        inference, mixed = self._inference_time_cards(stream), self._mixed_cards(stream)
         out, states, memo = [], {}, {stream: anchor}
         frozen_cards = self._frozen_cards(stream)
         for cid, batch, arm, title, parent, stage, axis, clause_text, n_seeds, mean, std, lo, hi, inputs, cached, cached_ref in rows:
@@ -699,6 +702,7 @@ class CardStore:
                 reference=ref_label, reference_composite=ref_comp,
                 delta=mean - ref_comp if mean is not None and ref_comp is not None else None,
                 verdict=v, result_class="inference-time" if cid in inference else "trained",
+                mix_with_trained=cid in mixed,
             ))
         return Progression(stream=stream, anchor_composite=anchor_comp, rows=out)
 
@@ -715,6 +719,12 @@ class CardStore:
         return {r[0] for r in self.conn.execute(
             "SELECT DISTINCT e.subject FROM events e JOIN cards c ON c.card_id = e.subject WHERE c.stream = ? "
             "AND e.kind = 'launched' AND json_extract(e.payload, '$.result_class') = 'inference-time'", (stream,))}
+
+    def _mixed_cards(self, stream: str) -> set[str]:
+        """Inference-time cards of the stream launched with mix_with_trained: ranked with trained cards."""
+        return {r[0] for r in self.conn.execute(
+            "SELECT DISTINCT e.subject FROM events e JOIN cards c ON c.card_id = e.subject WHERE c.stream = ? "
+            "AND e.kind = 'launched' AND json_extract(e.payload, '$.mix_with_trained') = 1", (stream,))}
 
     # ------------------------------------------------------------------ export
 

@@ -255,7 +255,8 @@ class NavLab:
         data_job = self._dataset_job(card_id, config)
         jobs = ([self.queue.get(data_job)] if data_job else []) + self._seed_jobs(card_id, config, seeds[0], data_job)
         for job in jobs:
-            self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config))
+            self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config),
+                                     mix_with_trained=bool(config.frozen and config.frozen.mix_with_trained))
         self._anchor_in_jobs(jobs, card.planning_hash, card.head_hash)
         self._content_in_jobs(card_id, jobs)
         return Launched(card_id=card_id, seeds=[seeds[0]], jobs=[self.queue.get(j.id) for j in jobs],
@@ -319,7 +320,8 @@ class NavLab:
         data_job = self._dataset_job(card_id, config)
         jobs = [j for seed in todo for j in self._seed_jobs(card_id, config, seed, data_job)]
         for job in jobs:
-            self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config))
+            self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config),
+                                     mix_with_trained=bool(config.frozen and config.frozen.mix_with_trained))
         self._content_in_jobs(card_id, jobs)
         jobs = [self.queue.get(j.id) for j in jobs]
         return Launched(card_id=card_id, seeds=todo, jobs=jobs, planning_hash=card.planning_hash,
@@ -421,11 +423,11 @@ class NavLab:
         lines += ["", "## Latest results", ""]
         for stream in self.cards.list_streams():
             rows = [r for r in self.cards.progression(stream.name).rows if r.composite_mean is not None]
-            for cls in ("trained", "inference-time"):  # the latest of each class: never one ranking of both
-                of_class = [r for r in rows if r.result_class == cls]
+            for apart in (False, True):  # inference-time cards apart, unless they asked to mix
+                of_class = [r for r in rows if r.ranked_apart == apart]
                 if of_class:
                     r = of_class[-1]
-                    lines.append(f"- {stream.name}{' (inference-time)' if cls != 'trained' else ''}: {r.card_id} "
+                    lines.append(f"- {stream.name}{' (inference-time)' if apart else ''}: {r.card_id} "
                                  f"composite {r.composite_mean:.1f} ({r.n_seeds} seed{'s' if r.n_seeds != 1 else ''}), "
                                  f"verdict {r.verdict}")
         return "\n".join(lines) + "\n"

@@ -114,6 +114,8 @@ class FrozenCheckpoint(BaseModel):
 
     card: str = Field(description="the card whose trained checkpoint is reused, e.g. 'pil-control-b1'")
     seed: int = Field(ge=0, description="an evaluated seed of that card")
+    mix_with_trained: bool = Field(False, description="rank this card with trained cards (off: stream rankings keep "
+                                   "inference-time results apart)")
 
 
 class ExperimentConfig(BaseModel):

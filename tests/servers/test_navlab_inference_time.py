@@ -66,7 +66,7 @@ async def test_an_inference_time_card_launches_evaluate_jobs_only_and_is_marked(
     R, store, queue, train = await inference_card(lab)
     config = await R.ok("experiment-builder", "nav_config_set", card_id=CARD,
                         changes={"frozen": {"card": TRAINED, "seed": 0}, "filters": [CONE]})
-    assert config["frozen"] == {"card": TRAINED, "seed": 0}
+    assert config["frozen"] == {"card": TRAINED, "seed": 0, "mix_with_trained": False}
     envelope = await R.ok("code-reviewer", "nav_envelope_check", card_id=CARD)
     assert envelope["passed"] and "frozen_checkpoint" in [c["name"] for c in envelope["checks"]], envelope
     await R.ok("code-reviewer", "nav_review", card_id=CARD, decision="approve", notes="filter only; frozen b1 seed 0")
@@ -156,3 +156,17 @@ async def test_a_worker_runs_the_inference_time_evaluation(lab):
     assert done.state == "succeeded", done.error
     [seed] = store.get(CARD).results.seeds
     assert seed.provenance.frozen_checkpoint.card_id == TRAINED
+
+
+def test_mix_with_trained_ranks_an_inference_time_card_with_trained_ones(lab):
+    lab.mkdir(parents=True)
+    store = make_card(lab, TRAINED)
+    for card, mix in ((CARD, True), ("pil-control-b3", False)):
+        store.create_card({"stream": "pil-control", "batch": 2, "title": card, "card_id": card})
+        store.write_planning(card, **PLANNING)
+        store.freeze(card)
+        store.record_launch(card, f"job-{card}", result_class="inference-time", mix_with_trained=mix)
+    rows = {r.card_id: r for r in store.progression("pil-control").rows}
+    assert [rows[c].ranked_apart for c in (TRAINED, CARD, "pil-control-b3")] == [False, False, True]
+    trained_table, apart = store.export_stream("pil-control", format="markdown").content.split("Inference-time cards")
+    assert f"| {CARD} (inference-time) |" in trained_table and "| pil-control-b3 |" in apart
