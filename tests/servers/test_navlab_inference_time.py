@@ -62,6 +62,16 @@ async def inference_card(lab):
     return R, store, queue, train
 
 
+async def launched_inference_card(lab):
+    """Builder freezes b1 seed 0 with the cone filter, reviewer approves, maintainer launches: its one job."""
+    R, store, queue, train = await inference_card(lab)
+    await R.ok("experiment-builder", "nav_config_set", card_id=CARD,
+               changes={"frozen": {"card": TRAINED, "seed": 0}, "filters": [CONE]})
+    await R.ok("code-reviewer", "nav_review", card_id=CARD, decision="approve", notes="ok")
+    [job] = (await R.ok("maintainer", "nav_launch", card_id=CARD))["jobs"]
+    return store, queue, train, job
+
+
 async def test_an_inference_time_card_launches_evaluate_jobs_only_and_is_marked(lab):
     R, store, queue, train = await inference_card(lab)
     config = await R.ok("experiment-builder", "nav_config_set", card_id=CARD,
@@ -113,11 +123,7 @@ async def test_an_inference_time_card_launches_evaluate_jobs_only_and_is_marked(
 
 
 async def test_a_changed_checkpoint_fails_the_evaluate_job_and_writes_no_result(lab):
-    R, store, queue, train = await inference_card(lab)
-    await R.ok("experiment-builder", "nav_config_set", card_id=CARD,
-               changes={"frozen": {"card": TRAINED, "seed": 0}, "filters": [CONE]})
-    await R.ok("code-reviewer", "nav_review", card_id=CARD, decision="approve", notes="ok")
-    [job] = (await R.ok("maintainer", "nav_launch", card_id=CARD))["jobs"]
+    store, queue, train, job = await launched_inference_card(lab)
     overwrite_checkpoint(queue, train)
     queue.merge_spec(job["id"], {"episodes": 1})
     assert run_in_process(lab, job["id"]) != 0
@@ -145,11 +151,7 @@ async def test_config_time_refusals_name_the_problem(lab):
 
 async def test_a_worker_runs_the_inference_time_evaluation(lab):
     """The same evaluate job in a worker's own job process (the server never loads the checkpoint)."""
-    R, store, queue, train = await inference_card(lab)
-    await R.ok("experiment-builder", "nav_config_set", card_id=CARD,
-               changes={"frozen": {"card": TRAINED, "seed": 0}, "filters": [CONE]})
-    await R.ok("code-reviewer", "nav_review", card_id=CARD, decision="approve", notes="ok")
-    [job] = (await R.ok("maintainer", "nav_launch", card_id=CARD))["jobs"]
+    store, queue, train, job = await launched_inference_card(lab)
     queue.merge_spec(job["id"], {"episodes": 1})
     assert Worker(lab, poll_s=0.05).run(max_jobs=1) == 1
     done = queue.get(job["id"])
