@@ -14,6 +14,9 @@ def card_markdown(card: Card) -> str:
     h = card.header
     out = [f"# {card.card_id}: {h.title}", "",
            f"stream `{h.stream}` · batch {h.batch} · arm `{h.arm or '—'}` · parent `{h.parent}` · stage **{card.stage}**"]
+    out.append(f"result class **{card.result_class}**"
+               + (" (a frozen checkpoint evaluated under inference-time filters; nothing was trained)"
+                  if card.result_class == "inference-time" else ""))
     if h.proposal_id:
         out.append(f"proposal `{h.proposal_id}`")
     if h.workspace:
@@ -49,6 +52,10 @@ def card_markdown(card: Card) -> str:
         for s in r.seeds:
             out.append(f"| {s.seed} | " + " | ".join(_f(d.success_pct, 1) for d in s.densities)
                        + f" | {_f(s.composite)} | `{s.provenance.job_id}` |")
+        for s in r.seeds:
+            if (f := s.provenance.frozen_checkpoint) is not None:
+                out.append(f"\nSeed {s.seed} evaluated the frozen checkpoint of `{f.card_id}` seed {f.seed} "
+                           f"(hash `{f.checkpoint_hash[:16]}`)")
         st = r.statistics
         if st:
             b, t = st.composite.bootstrap_ci, st.composite.t_ci
@@ -80,11 +87,20 @@ def card_markdown(card: Card) -> str:
 
 
 def progression_markdown(prog: Progression) -> str:
-    out = ["| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
-    for r in prog.rows:
-        comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
-        delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"
-        out.append(f"| {r.batch} | {r.card_id} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
+    """Trained cards, then inference-time ones in their own table: the two classes are not ranked together."""
+    out: list[str] = []
+    for apart in (False, True):
+        rows = [r for r in prog.rows if r.ranked_apart == apart]
+        if apart:
+            if not rows:
+                break
+            out += ["", "Inference-time cards (a frozen checkpoint under filters; not ranked with trained cards):", ""]
+        out += ["| batch | card | axis | composite | Δ vs ref. | verdict |", "|---|---|---|---|---|---|"]
+        for r in rows:
+            comp = "—" if r.composite_mean is None else f"{r.composite_mean:.2f} ± {r.composite_std:.2f} (n={r.n_seeds})"
+            delta = "—" if r.delta is None else f"{r.delta:+.2f} vs {r.reference}"
+            mark = " (inference-time)" if r.result_class == "inference-time" and not apart else ""
+            out.append(f"| {r.batch} | {r.card_id}{mark} | {r.axis} | {comp} | {delta} | {r.verdict or '—'} |")
     return "\n".join(out)
 
 

@@ -61,10 +61,14 @@ def fold(state: dict, event: dict) -> dict:
     elif kind == "frozen":
         s["stage"], s["planning_hash"], s["frozen_at"] = "frozen", p["planning_hash"], event["at"]
     elif kind == "launched":
+        if p.get("result_class") and "result_class" not in s:  # the first launch that names it sets it, once
+            s["result_class"] = p["result_class"]
         if s["stage"] == "frozen":
             s["stage"] = "running"
     elif kind == "results_recorded":
         r = p["result"]
+        if (frozen := (p.get("provenance") or {}).get("frozen_checkpoint")) is not None:
+            s["frozen_card"] = frozen["card_id"]  # an inference-time card's matched control (see `reference_of`)
         s["seeds"][str(r["seed"])] = {
             "k": [d["success"] for d in r["densities"]],
             "n": [d["episodes"] for d in r["densities"]],
@@ -87,6 +91,15 @@ def fold(state: dict, event: dict) -> dict:
 @lru_cache(maxsize=4096)
 def _clause(text: str) -> FalsificationClause:
     return FalsificationClause.model_validate_json(text)
+
+
+def reference_of(clause: FalsificationClause | None, parent: str,
+                 frozen_card: str | None) -> tuple[FalsificationClause | None, str]:
+    """(clause, parent) a verdict compares against. An inference-time card's 'parent' or 'anchor' reference
+    is the card whose frozen checkpoint it evaluated: the same policy without the filter, its matched control."""
+    if clause is None or frozen_card is None or clause.reference not in ("parent", "anchor"):
+        return clause, parent
+    return clause.model_copy(update={"reference": "parent"}), frozen_card
 
 
 def clause_of(state: dict) -> FalsificationClause | None:
@@ -281,7 +294,7 @@ def to_card(
         state = fold(state, e)
         k, p = e["kind"], e["payload"]
         if k == "launched":
-            launches.append(Launch(job_id=p["job_id"], at=e["at"]))
+            launches.append(Launch(job_id=p["job_id"], at=e["at"], result_class=p.get("result_class")))
         elif k == "results_recorded":
             r = p["result"]
             dens = [DensityOutcome.model_validate(d) for d in r["densities"]]
@@ -314,6 +327,7 @@ def to_card(
         design=Design.model_validate(plan["design"]) if "design" in plan else None,
         expectation=Expectation.model_validate(plan["expectation"]) if "expectation" in plan else None,
         planning_hash=state["planning_hash"], frozen_at=state["frozen_at"], launches=launches, results=results,
+        result_class=state.get("result_class", "trained"),
         analysis=rounds, register_turn=register, amendments=amendments,
         created_at=events[0]["at"], updated_at=events[-1]["at"], event_count=len(events), head_hash=events[-1]["hash"],
     )

@@ -26,11 +26,12 @@ from cards.errors import (
 from cards.models import (
     AmendmentSpec, AnalysisRound, Card, CardPage, CardSpec, CardSummary, Design, Event, Expectation, Export, Interval,
     Lineage, LineageStep, Motivation, Note, NoteSpec, Progression, ProgressionRow, Proposal, ProposalSpec,
-    Provenance, Register, SearchHit, SearchPage, SeedResult, Stream, StreamAnchor, StreamNote, StreamNoteSpec, StreamSpec,
+    Provenance, RESULT_CLASSES, Register, SearchHit, SearchPage, SeedResult, Stream, StreamAnchor, StreamNote,
+    StreamNoteSpec, StreamSpec,
     VerdictReport, VerifyReport,
 )
 from cards.projection import (
-    PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize,
+    PLANNING_PARTS, amendable_parts, cache_columns, clause_from_text, clause_of, field_value, finalize, reference_of,
     fold, new_state, planned_seeds, planning_hash, planning_parts, seed_custom, seed_success, to_card, verdict_inputs,
 )
 from cards.validate import check_text, coerce, require_id
@@ -358,14 +359,25 @@ class CardStore:
             self._append_card(card_id, state, "frozen", {"planning_hash": planning_hash(parts)}, "freeze")
         return self.get(card_id)
 
-    def record_launch(self, card_id: str, job_id: str) -> Card:
-        """Record a training/evaluation launch (job id); moves 'frozen' to 'running'."""
+    def record_launch(self, card_id: str, job_id: str, result_class: str | None = None,
+                      mix_with_trained: bool = False) -> Card:
+        """Record a training/evaluation launch (job id); moves 'frozen' to 'running'. `result_class`
+        ('trained' | 'inference-time') is set by the first launch that names it and never changes;
+        `mix_with_trained` (inference-time only) ranks the card with trained cards."""
         require_id(job_id, "job_id")
+        if result_class is not None and result_class not in RESULT_CLASSES:
+            raise InvalidInput(f"result_class {result_class!r} is not one of {list(RESULT_CLASSES)}")
         with dbm.transaction(self.db):
             state = self._card_write(card_id)
             self._require_stage(card_id, state, ("frozen", "running", "evaluated", "analysed"),
                                 "launches are recorded after freeze and before the register turn; freeze the card first")
-            self._append_card(card_id, state, "launched", {"job_id": job_id})
+            recorded = state.get("result_class")
+            if result_class is not None and recorded is not None and recorded != result_class:
+                raise StageViolation(f"card {card_id!r} was launched as {recorded!r}; a launch cannot make it "
+                                     f"{result_class!r} (the result class is fixed at the first launch)")
+            payload = ({"job_id": job_id} | ({"result_class": result_class} if result_class else {})
+                       | ({"mix_with_trained": True} if mix_with_trained and result_class == "inference-time" else {}))
+            self._append_card(card_id, state, "launched", payload)
         return self.get(card_id)
 
     def record_results(self, card_id: str, result: SeedResult | dict, *, provenance: Provenance | dict | None) -> Card:
@@ -531,15 +543,17 @@ class CardStore:
 
     def _verdict(self, state: dict) -> VerdictReport | None:
         h = state["header"]
-        return self.verdict_of(clause_of(state), state["stage"], h["stream"], h["parent"], verdict_inputs(state))
+        clause, parent = reference_of(clause_of(state), h["parent"], state.get("frozen_card"))
+        return self.verdict_of(clause, state["stage"], h["stream"], parent, verdict_inputs(state))
 
     def _verdict_columns(self, state: dict) -> dict:
         """The verdict to cache with the card and the reference value it was computed against."""
-        clause, h = clause_of(state), state["header"]
+        h = state["header"]
+        clause, parent = reference_of(clause_of(state), h["parent"], state.get("frozen_card"))
         if clause is None or state["stage"] == "planning":
             return {"verdict": None, "verdict_reference": None}
-        ref = self._reference(clause, h["stream"], h["parent"], None)
-        v = self.verdict_of(clause, state["stage"], h["stream"], h["parent"], verdict_inputs(state), ref)
+        ref = self._reference(clause, h["stream"], parent, None)
+        v = self.verdict_of(clause, state["stage"], h["stream"], parent, verdict_inputs(state), ref)
         return {"verdict": v.verdict, "verdict_reference": ref[0]}
 
     def _cached_verdict(self, clause, stage: str, stream: str, parent: str, inputs: str, cached: str | None,
@@ -588,10 +602,12 @@ class CardStore:
         states: dict = {}
         memo: dict = {}
         items = []
+        frozen_cards = self._frozen_cards(stream)
         for cid, strm, batch, arm, title, parent, stg, at, clause, n_seeds, mean, inputs, cached, cached_ref in (
             self.conn.execute(sql + " ORDER BY stream, batch, card_id", args).fetchall()
         ):
-            v = self._cached_verdict(clause_from_text(clause), stg, strm, parent, inputs, cached, cached_ref, states, memo)
+            ref_clause, ref_parent = reference_of(clause_from_text(clause), parent, frozen_cards.get(cid))
+            v = self._cached_verdict(ref_clause, stg, strm, ref_parent, inputs, cached, cached_ref, states, memo)
             items.append(CardSummary(
                 card_id=cid, stream=strm, batch=batch, arm=arm, title=title, stage=stg,
                 verdict=v, composite_mean=mean, n_seeds=n_seeds, updated_at=at,
@@ -665,9 +681,11 @@ class CardStore:
             "ORDER BY batch, card_id", (stream,)
         ).fetchall()
         means = {r[0]: r[9] for r in rows}
+        inference, mixed = self._inference_time_cards(stream), self._mixed_cards(stream)
         out, states, memo = [], {}, {stream: anchor}
+        frozen_cards = self._frozen_cards(stream)
         for cid, batch, arm, title, parent, stage, axis, clause_text, n_seeds, mean, std, lo, hi, inputs, cached, cached_ref in rows:
-            clause = clause_from_text(clause_text)
+            clause, parent = reference_of(clause_from_text(clause_text), parent, frozen_cards.get(cid))
             ref = clause.reference if clause else "anchor"
             target = clause.control_card if ref == "matched_control" else parent
             if ref in ("anchor", "none") or target == "anchor":
@@ -683,9 +701,30 @@ class CardStore:
                 composite_mean=mean, composite_std=std, ci_low=lo, ci_high=hi,
                 reference=ref_label, reference_composite=ref_comp,
                 delta=mean - ref_comp if mean is not None and ref_comp is not None else None,
-                verdict=v,
+                verdict=v, result_class="inference-time" if cid in inference else "trained",
+                mix_with_trained=cid in mixed,
             ))
         return Progression(stream=stream, anchor_composite=anchor_comp, rows=out)
+
+    def _frozen_cards(self, stream: str | None) -> dict[str, str]:
+        """{inference-time card: the card whose frozen checkpoint it evaluated}, from its results' provenance."""
+        sql = ("SELECT DISTINCT e.subject, json_extract(e.payload, '$.provenance.frozen_checkpoint.card_id') FROM events e "
+               "JOIN cards c ON c.card_id = e.subject WHERE e.kind = 'results_recorded' "
+               "AND json_extract(e.payload, '$.provenance.frozen_checkpoint.card_id') IS NOT NULL")
+        rows = self.conn.execute(sql + " AND c.stream = ?", (stream,)) if stream else self.conn.execute(sql)
+        return dict(rows.fetchall())
+
+    def _inference_time_cards(self, stream: str) -> set[str]:
+        """Cards of the stream whose launch recorded result_class 'inference-time' (one query, no state decoded)."""
+        return {r[0] for r in self.conn.execute(
+            "SELECT DISTINCT e.subject FROM events e JOIN cards c ON c.card_id = e.subject WHERE c.stream = ? "
+            "AND e.kind = 'launched' AND json_extract(e.payload, '$.result_class') = 'inference-time'", (stream,))}
+
+    def _mixed_cards(self, stream: str) -> set[str]:
+        """Inference-time cards of the stream launched with mix_with_trained: ranked with trained cards."""
+        return {r[0] for r in self.conn.execute(
+            "SELECT DISTINCT e.subject FROM events e JOIN cards c ON c.card_id = e.subject WHERE c.stream = ? "
+            "AND e.kind = 'launched' AND json_extract(e.payload, '$.mix_with_trained') = 1", (stream,))}
 
     # ------------------------------------------------------------------ export
 
