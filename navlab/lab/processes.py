@@ -17,7 +17,7 @@ from pathlib import Path
 
 from navlab.lab import sandbox
 
-PROJECT_ROOT = Path(__file__).resolve().parents[2]
+PROJECT_ROOT = sandbox.PROJECT_ROOT
 
 
 def child_env(**extra: str) -> dict[str, str]:

@@ -17,6 +17,7 @@ import os
 import resource
 import signal
 import subprocess
+import sys
 from collections.abc import Callable, Iterable
 from dataclasses import dataclass
 from pathlib import Path
@@ -117,6 +118,22 @@ def _dev_nodes() -> list[str]:
     return sorted(str(p) for p in Path("/dev").glob("nvidia*")) + (["/dev/dri"] if Path("/dev/dri").exists() else [])
 
 
+TMP = Path("/tmp")
+PROJECT_ROOT = Path(__file__).resolve().parents[2]  # the source tree children import nodrift from
+
+
+def _code_paths() -> list[Path]:
+    """Where this interpreter and nodrift's source live (sys.prefix, site-packages, the source tree)."""
+    candidates = [PROJECT_ROOT, Path(sys.prefix), Path(sys.base_prefix), Path(sys.executable).resolve().parent,
+                  *(Path(p) for p in sys.path if p and os.path.isabs(p))]
+    out: list[Path] = []
+    for path in candidates:
+        path = path.resolve() if path.exists() else path
+        if path.is_dir() and not any(path == o or o in path.parents for o in out):
+            out = [o for o in out if path not in o.parents] + [path]
+    return sorted(out)
+
+
 def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path], hide: Iterable[Path],
             cwd: Path | None = None) -> list[str]:
     """The bwrap command line running `argv` jailed: `hide` become empty, `readable` are bound back
@@ -126,8 +143,6 @@ def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path],
     for node in _dev_nodes():
         cmd += ["--dev-bind", node, node]
     hide = [Path(p) for p in hide]
-    for path in hide:
-        cmd += ["--tmpfs", str(path)]
     made: set[Path] = set()
 
     def parents(path: Path) -> list[str]:
@@ -135,11 +150,18 @@ def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path],
         # (bwrap would make them 0700, owned by root).
         out = []
         for parent in reversed(path.parents):
-            if parent not in made and any(h in parent.parents for h in hide):
+            if parent not in made and any(h in parent.parents for h in (TMP, *hide)):
                 made.add(parent)
                 out += ["--perms", "0755", "--dir", str(parent)]
         return out
 
+    # The interpreter, its packages and the source tree stay readable even where they live under /tmp
+    # (a checkout or venv there). Bound before the lab is hidden, so a lab inside them stays hidden.
+    for path in _code_paths():
+        if TMP in path.parents:
+            cmd += [*parents(path), "--ro-bind", str(path), str(path)]
+    for path in hide:
+        cmd += ["--tmpfs", str(path)]
     for path in readable:
         if Path(path).exists():
             cmd += [*parents(Path(path)), "--ro-bind", str(path), str(path)]

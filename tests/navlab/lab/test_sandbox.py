@@ -8,6 +8,7 @@ import json
 import os
 import shutil
 import socket
+import subprocess
 import sys
 import textwrap
 import time
@@ -149,6 +150,25 @@ def test_a_plugin_that_sleeps_forever_is_killed_at_the_time_limit(lab):
 def test_a_plugin_that_raises_at_import_is_named(lab):
     plugin(lab, "raise ValueError('encoder width must be positive')\n")
     assert check(lab) == ["p.py raised at import: ValueError: encoder width must be positive"]
+
+
+def test_a_checkout_under_tmp_stays_readable_and_a_lab_inside_it_stays_hidden(tmp_path, monkeypatch):
+    # CI clones the repository anywhere, /tmp included, and the jail has a private /tmp: the source
+    # tree must be bound back, and a lab inside the checkout (./lab) hidden again after it.
+    code, run = tmp_path / "checkout", tmp_path / "run"
+    (code / "lab").mkdir(parents=True)
+    run.mkdir()
+    (code / "module.txt").write_text("source")
+    (code / "lab" / "cards.db").write_text("secret")
+    monkeypatch.setattr(sandbox, "_code_paths", lambda: [code])
+    probe = ("import sys; from pathlib import Path; print(Path(sys.argv[1]).read_text()); "
+             "print(Path(sys.argv[2]).exists())")
+    argv = [sys.executable, "-c", probe, str(code / "module.txt"), str(code / "lab" / "cards.db")]
+    sandbox.give_to_jail(run)
+    done = subprocess.run(sandbox.command(argv, writable=run, readable=[], hide=[code / "lab"]),
+                          capture_output=True, text=True, timeout=60)
+    assert done.returncode == 0, done.stderr
+    assert done.stdout.split() == ["source", "False"]
 
 
 def test_the_envelope_check_never_runs_plugin_code_in_its_own_process(lab, monkeypatch):
