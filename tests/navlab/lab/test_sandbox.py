@@ -160,7 +160,8 @@ def test_a_checkout_under_tmp_stays_readable_and_a_lab_inside_it_stays_hidden(tm
     run.mkdir()
     (code / "module.txt").write_text("source")
     (code / "lab" / "cards.db").write_text("secret")
-    monkeypatch.setattr(sandbox, "_code_paths", lambda: [code])
+    real = sandbox._code_paths()  # this interpreter's own (under /tmp too when CI clones there)
+    monkeypatch.setattr(sandbox, "_code_paths", lambda: [*real, code])
     probe = ("import sys; from pathlib import Path; print(Path(sys.argv[1]).read_text()); "
              "print(Path(sys.argv[2]).exists())")
     argv = [sys.executable, "-c", probe, str(code / "module.txt"), str(code / "lab" / "cards.db")]
