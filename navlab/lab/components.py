@@ -1,6 +1,7 @@
 """The component registry: named building blocks a workspace configuration can refer to.
 
-Kinds: ``encoder``, ``action_head``, ``reward_term``, ``filter``, ``diagnostic``. navlab registers
+Kinds: ``encoder``, ``action_head``, ``tracker_head``, ``auxiliary``, ``reward_term``, ``critic_feature``,
+``expert_layer``, ``data_transform``, ``filter``, ``diagnostic`` (navlab://plugin-api documents each). navlab registers
 its built-ins; a workspace plugin (``plugins/*.py``) adds its own with the same call::
 
     from navlab.lab.components import register
@@ -25,7 +26,8 @@ from pydantic import BaseModel
 from navlab.sim.errors import NavlabError
 from navlab.sim.filter_configs import FILTER_CONFIGS, describe, summary
 
-KINDS = ("encoder", "action_head", "reward_term", "filter", "diagnostic")
+KINDS = ("encoder", "action_head", "tracker_head", "auxiliary", "reward_term", "critic_feature", "expert_layer",
+         "data_transform", "filter", "diagnostic")
 #: The reward terms of appendix B that the environment computes itself (scales go in `reward`).
 BUILTIN_REWARD_TERMS = ("goal", "progress", "collision", "fall", "smoothness", "backward", "time_to_collision",
                         "stuck", "waypoint_progress")
@@ -113,6 +115,11 @@ def check_names(config, workspace: Path | None) -> None:
     plugin = declared(workspace) if workspace is not None else set()
     wanted = [("encoder", config.network.encoder), ("action_head", config.network.head)]
     wanted += [("filter", f.name) for f in config.filters]
+    wanted += [("tracker_head", config.network.tracker_head)] if config.network.tracker_head else []
+    wanted += [("auxiliary", a.name) for a in config.network.auxiliary]
+    wanted += [("critic_feature", c.name) for c in config.critic_features]
+    wanted += [("expert_layer", e.name) for e in config.dataset.expert_layers]
+    wanted += [("data_transform", t.name) for t in config.dataset.transforms]
     wanted += [("reward_term", name) for name in config.reward if name not in BUILTIN_REWARD_TERMS]
     for kind, name in wanted:
         if not known(kind, name) and (kind, name) not in plugin:

@@ -74,7 +74,10 @@ def check(config: ExperimentConfig, *, workspace: Path | None, anchor: Experimen
         checks.append(Check(name=name, passed=passed, why=ok if passed else bad))
 
     perception = {k: v for k, v in config.env.items() if k in ("n_beams", "lidar_range")}
-    add("lidar_only_perception", not perception and components.known("encoder", config.network.encoder),
+    # A plugin encoder reads the same 75-value observation (the jailed shape check below runs it on one).
+    plugin = components.declared(workspace) if workspace is not None else set()
+    encoder_known = components.known("encoder", config.network.encoder) or ("encoder", config.network.encoder) in plugin
+    add("lidar_only_perception", not perception and encoder_known,
         f"64-beam LiDAR is the only perception; encoder {config.network.encoder!r} reads the observation",
         f"perception changed ({perception}) or unknown encoder {config.network.encoder!r}")
     add("frozen_body", config.body in FROZEN_BODIES and not any("body" in k for k in config.trainer),

@@ -54,6 +54,21 @@ class WorkspaceError(NavlabError):
     """A workspace operation that cannot be done (unknown workspace, bad path, bad config)."""
 
 
+class PluginRef(BaseModel):
+    """A plugin component the configuration uses, with its parameters (numbers, by the names it registered)."""
+
+    model_config = ConfigDict(extra="forbid")
+
+    name: str = Field(description="the name a plugins/*.py file registered (see navlab://plugin-api)")
+    params: dict[str, float] = Field(default_factory=dict, description="keyword arguments of its factory")
+
+
+class AuxiliarySpec(PluginRef):
+    """An auxiliary module trained beside the policy: its loss, times `weight`, is added to the trainer's."""
+
+    weight: float = Field(0.1, ge=0.0, le=100.0, description="scale of its loss in the total loss")
+
+
 class DatasetSpec(BaseModel):
     model_config = ConfigDict(extra="forbid")
 
@@ -64,6 +79,11 @@ class DatasetSpec(BaseModel):
         (0.0, 0.0, 0.0), description="std of Gaussian noise on the executed command (vx m/s, vy m/s, vyaw rad/s); "
         "labels stay the expert's (DART-style recovery data)")
     seed: int = Field(0, ge=0)
+    expert_layers: list[PluginRef] = Field(default_factory=list, description="plugin layers on the expert, in "
+                                           "order: each changes the expert's command before it is executed (and "
+                                           "labelled); the card regenerates its demonstrations")
+    transforms: list[PluginRef] = Field(default_factory=list, description="plugin data transforms, in order, "
+                                        "applied to the generated demonstrations before training")
 
     @field_validator("action_noise")
     @classmethod
@@ -80,6 +100,10 @@ class NetworkSpec(BaseModel):
     encoder: str = Field("mlp", description="'mlp' or 'attention' (LiDAR beams as tokens), or a plugin encoder")
     head: str = Field("command", description="'command' (tanh-rescaled) or 'categorical', or a plugin head")
     history: int = Field(3, ge=0, le=3, description="previous commands the network reads (action-history length)")
+    tracker_head: str | None = Field(None, description="pil-trajectory only: a plugin head after the Pure Pursuit "
+                                     "tracker that corrects its command (e.g. a lateral nudge)")
+    auxiliary: list[AuxiliarySpec] = Field(default_factory=list, description="plugin auxiliary modules and "
+                                           "their loss weights (supervised trainers, PPO)")
 
 
 class FilterSpec(BaseModel):
@@ -131,6 +155,8 @@ class ExperimentConfig(BaseModel):
     network: NetworkSpec = Field(default_factory=NetworkSpec)
     trainer: dict[str, Any] = Field(default_factory=dict, description="overrides of the paradigm's trainer config")
     reward: dict[str, float] = Field(default_factory=dict, description="reward-term scales (RL paradigms)")
+    critic_features: list[PluginRef] = Field(default_factory=list, description="plugin critic-only features "
+                                             "(PPO, privileged PPO): appended to the critic's input, never the actor's")
     controller: dict[str, float] = Field(default_factory=dict, description="Pure Pursuit parameters (trajectory)")
     filters: list[FilterSpec] = Field(default_factory=list, description="inference-time filters, in order")
     seeds: list[int] = Field(default_factory=lambda: [0, 1, 2], min_length=1, max_length=10)
