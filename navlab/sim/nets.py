@@ -283,7 +283,8 @@ class Network(NamedTuple):
 
     ``init(key) -> params``; ``apply(params, obs [..., 75], action [..., 3] | None) -> output``
     (shape by head, see the module docstring); ``apply_aux`` returns ``(output, aux)`` with
-    ``aux["alpha"]`` [..., 64] for the attention encoder (empty dict otherwise).
+    ``aux["features"]`` (the encoder's output, what the core MLP reads), ``aux["core"]`` (the core MLP's
+    last hidden layer, what the head reads) and ``aux["alpha"]`` [..., 64] for the attention encoder.
     """
 
     spec: NetworkSpec
@@ -334,7 +335,11 @@ def make_network(spec: NetworkSpec) -> Network:
             if action is None:
                 raise ConfigError("this network takes an action input (action_input=True); pass action [..., 3]")
             x = jnp.concatenate([x, command_to_unit(action)], axis=-1)
-        y = mlp_apply(params["mlp"], x, act)
+        aux["features"] = x  # what the core MLP reads (the encoder's output): auxiliary losses may use it
+        for layer in params["mlp"][:-1]:
+            x = act(dense_apply(layer, x))
+        aux["core"] = x  # the core MLP's last hidden layer [..., 128]: the input of every head
+        y = dense_apply(params["mlp"][-1], x)
         if spec.head == "command":
             out = unit_to_command(jnp.tanh(y))
         elif spec.head == "categorical":
