@@ -93,26 +93,20 @@ class ProfileRecords:
         return n
 
     def nodes(self, status: str | None = "active", node_type: str | None = None) -> list[Node]:
-        sql = f"SELECT {', '.join(NODE_COLS)} FROM nodes WHERE profile = ?"
-        params: list[Any] = [self.name]
-        if status:
-            sql += " AND status = ?"
-            params.append(status)
-        if node_type:
-            sql += " AND node_type = ?"
-            params.append(V.node_type(node_type))
-        return [row_to_node(r) for r in self.store.q(sql + " ORDER BY rid", params)]
+        where = [("node_type = ?", [V.node_type(node_type)])] if node_type else []
+        return [row_to_node(r) for r in self._rows("nodes", NODE_COLS, status, where)]
 
     def edges(self, status: str | None = "active", node_id: str | None = None) -> list[Edge]:
-        sql = f"SELECT {', '.join(EDGE_COLS)} FROM edges WHERE profile = ?"
-        params: list[Any] = [self.name]
-        if status:
-            sql += " AND status = ?"
-            params.append(status)
-        if node_id:
-            sql += " AND (source_id = ? OR target_id = ?)"
-            params += [node_id, node_id]
-        return [row_to_edge(r) for r in self.store.q(sql + " ORDER BY rid", params)]
+        where = [("(source_id = ? OR target_id = ?)", [node_id, node_id])] if node_id else []
+        return [row_to_edge(r) for r in self._rows("edges", EDGE_COLS, status, where)]
+
+    def _rows(self, table: str, cols, status: str | None, where: list[tuple[str, list[Any]]]) -> list:
+        """This profile's rows of `table` (of `status`, if given) matching every extra condition, by rid."""
+        clauses, params = ["profile = ?"], [self.name]
+        for clause, values in ([("status = ?", [status])] if status else []) + where:
+            clauses.append(clause)
+            params += values
+        return self.store.q(f"SELECT {', '.join(cols)} FROM {table} WHERE {' AND '.join(clauses)} ORDER BY rid", params)
 
     def info(self) -> ProfileInfo:
         c = dict(self.store.q("SELECT status, COUNT(*) FROM nodes WHERE profile = ? GROUP BY status",

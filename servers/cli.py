@@ -19,13 +19,12 @@ from servers import catalog
 from servers.app import NodriftServer, ServerConfig
 from servers.audit import read_lab_audit
 from servers.errors import ServersError
-from servers.lab_dir import LabError, open_lab
-from servers.roles import ManifestError, load_manifest
-from servers.tokens import TokenError, TokenStore
-from servers.transports import TransportError, configure_logging, run_http, run_stdio, stdout_to_stderr
+from servers.lab_dir import open_lab
+from servers.roles import load_manifest
+from servers.tokens import TokenStore
+from servers.transports import configure_logging, run_http, run_stdio, stdout_to_stderr
 
 SERVER_DBS = {"cardstore": "cards.db", "kkanbu": "kkanbu.db", "navlab": "navlab.db"}
-USER_ERRORS = (LabError, ManifestError, TokenError, TransportError)
 
 
 def _library_errors() -> tuple[type[BaseException], ...]:
@@ -388,7 +387,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     args = parser().parse_args(argv)
     try:
         return args.func(args)
-    except (CliError, *USER_ERRORS, *_library_errors()) as exc:
+    except (ServersError, *_library_errors()) as exc:  # what the user can act on; CliError is one
         print(f"nodrift: error: {exc}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
