@@ -1,9 +1,10 @@
 """The jail for every process that imports workspace code (plugins, toolkit files): bubblewrap.
 
 Inside: no network (and its own pid/ipc/uts namespaces), the whole filesystem read-only, a private
-/tmp, the lab hidden behind an empty tmpfs with only what the process needs bound back read-only,
-and ONE writable folder (the job's run directory). Limits on CPU time, address space and processes
-are set before bwrap starts and are inherited. Where the worker runs as root the jailed process
+/tmp of bounded size, the user's home and the lab hidden behind empty tmpfs with only what the
+process needs bound back read-only (the interpreter and nodrift's source where they live there), and
+ONE writable folder (the job's run directory). Limits on CPU time, address space, processes and the
+size of any one file written are set before bwrap starts and are inherited. Where the worker runs as root the jailed process
 drops to `nobody` (root ignores RLIMIT_NPROC, so a fork bomb would not be bounded otherwise).
 
 Where the jail cannot be built (bwrap missing, user namespaces forbidden) nothing that imports
@@ -41,6 +42,7 @@ class Limits:
     cpu_s: int | None = None
     memory_mb: int | None = None
     processes: int | None = None
+    file_mb: int | None = None  # the largest file it may write (RLIMIT_FSIZE): a bound on the run dir's growth
 
 
 def _env_int(name: str, default: int | None) -> int | None:
@@ -51,19 +53,21 @@ def _env_int(name: str, default: int | None) -> int | None:
 
 
 def check_limits() -> Limits:
-    """An import check: a minute of CPU, 4 GiB of address space, 64 processes."""
+    """An import check: a minute of CPU, 4 GiB of address space, 64 processes, files of 64 MiB."""
     return Limits(cpu_s=_env_int("NODRIFT_JAIL_CHECK_CPU_S", 60), memory_mb=_env_int("NODRIFT_JAIL_MEMORY_MB", 4096),
-                  processes=_env_int("NODRIFT_JAIL_PROCESSES", 64))
+                  processes=_env_int("NODRIFT_JAIL_PROCESSES", 64), file_mb=_env_int("NODRIFT_JAIL_CHECK_FILE_MB", 64))
 
 
 def job_limits() -> Limits:
-    """A job: a day of CPU, half the machine's memory, 512 processes (JAX starts many threads). On a
-    GPU machine no address-space limit by default: CUDA reserves far more address space than memory."""
+    """A job: a day of CPU, half the machine's memory, 512 processes (JAX starts many threads), files
+    of 8 GiB (a paper-scale dataset array is ~3 GiB). On a GPU machine no address-space limit by
+    default: CUDA reserves far more address space than memory."""
     total_mb = os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES") // 2**20
     memory = None if Path("/dev/nvidiactl").exists() else total_mb // 2
     return Limits(cpu_s=_env_int("NODRIFT_JAIL_JOB_CPU_S", 86_400),
                   memory_mb=_env_int("NODRIFT_JAIL_JOB_MEMORY_MB", memory),
-                  processes=_env_int("NODRIFT_JAIL_JOB_PROCESSES", 512))
+                  processes=_env_int("NODRIFT_JAIL_JOB_PROCESSES", 512),
+                  file_mb=_env_int("NODRIFT_JAIL_JOB_FILE_MB", 8192))
 
 
 def bwrap_path() -> str:
@@ -119,6 +123,14 @@ def _dev_nodes() -> list[str]:
 
 
 TMP = Path("/tmp")
+#: The jail's private /tmp is memory (tmpfs): bounded, so a plugin cannot fill the machine's RAM with it.
+TMP_MB_ENV = "NODRIFT_JAIL_TMP_MB"
+
+
+def _private() -> list[Path]:
+    """Folders the jail replaces by empty ones: /tmp, and the user's home (keys, credentials, other labs)."""
+    home = Path(os.path.expanduser("~"))
+    return [TMP] + ([home.resolve()] if home.is_dir() and home.resolve() != Path("/") else [])
 PROJECT_ROOT = Path(__file__).resolve().parents[2]  # the source tree children import nodrift from
 
 
@@ -138,8 +150,12 @@ def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path],
             cwd: Path | None = None) -> list[str]:
     """The bwrap command line running `argv` jailed: `hide` become empty, `readable` are bound back
     read-only inside them, `writable` (the run directory) is the only writable place besides /tmp."""
+    private = _private()
+    tmp_bytes = (_env_int(TMP_MB_ENV, 1024) or 0) * 2**20
     cmd = [bwrap_path(), "--ro-bind", "/", "/", "--dev", "/dev", "--proc", "/proc", "--perms", "1777",
-           "--tmpfs", "/tmp"]
+           *(["--size", str(tmp_bytes)] if tmp_bytes else []), "--tmpfs", "/tmp"]
+    for path in private[1:]:
+        cmd += ["--tmpfs", str(path)]
     for node in _dev_nodes():
         cmd += ["--dev-bind", node, node]
     hide = [Path(p) for p in hide]
@@ -150,15 +166,16 @@ def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path],
         # (bwrap would make them 0700, owned by root).
         out = []
         for parent in reversed(path.parents):
-            if parent not in made and any(h in parent.parents for h in (TMP, *hide)):
+            if parent not in made and any(h in parent.parents for h in (*private, *hide)):
                 made.add(parent)
                 out += ["--perms", "0755", "--dir", str(parent)]
         return out
 
     # The interpreter, its packages and the source tree stay readable even where they live under /tmp
-    # (a checkout or venv there). Bound before the lab is hidden, so a lab inside them stays hidden.
+    # or the home folder (a checkout or venv there). Bound before the lab is hidden, so a lab inside
+    # them stays hidden.
     for path in _code_paths():
-        if TMP in path.parents:
+        if any(p in path.parents for p in private):
             cmd += [*parents(path), "--ro-bind", str(path), str(path)]
     for path in hide:
         cmd += ["--tmpfs", str(path)]
@@ -205,6 +222,9 @@ def preexec(limits: Limits) -> Callable[[], None]:
             resource.setrlimit(resource.RLIMIT_AS, (size, size))
         if nproc is not None:
             resource.setrlimit(resource.RLIMIT_NPROC, (nproc, nproc))
+        if limits.file_mb is not None:
+            size = limits.file_mb * 2**20
+            resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
         try:
             ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
         except OSError:
@@ -250,6 +270,8 @@ def ended_why(returncode: int, limits: Limits) -> str | None:
         return None
     if sig == signal.SIGXCPU:
         return f"was killed by the sandbox: it used more than its {limits.cpu_s} s of CPU time"
+    if sig == signal.SIGXFSZ:
+        return f"was killed by the sandbox: it wrote a file larger than its {limits.file_mb} MiB"
     if sig == signal.SIGKILL:
         return ("was killed (SIGKILL): out of memory (the sandbox allows "
                 f"{limits.memory_mb} MiB of address space), its time limit, or the operator")

@@ -172,6 +172,28 @@ def test_a_checkout_under_tmp_stays_readable_and_a_lab_inside_it_stays_hidden(tm
     assert done.stdout.split() == ["source", "False"]
 
 
+def test_the_home_folder_is_hidden_and_the_jails_tmp_and_files_are_bounded(lab, monkeypatch):
+    # $HOME holds API keys and client credentials (~/.claude, ~/.config): a plugin must not read them.
+    secret_dir = Path.home() / f".nodrift-sandbox-test-{os.getpid()}"
+    secret_dir.mkdir()
+    try:
+        (secret_dir / "api_key").write_text("sk-secret")
+        plugin(lab, f"print(open({str(secret_dir / 'api_key')!r}).read())\n", "home.py")
+        monkeypatch.setenv(sandbox.TMP_MB_ENV, "8")
+        plugin(lab, "open('/tmp/fill', 'wb').write(bytes(16 * 2 ** 20))\n", "tmpfill.py")
+        problems = check(lab)
+    finally:
+        shutil.rmtree(secret_dir)
+    assert problems[0].startswith("home.py raised at import: FileNotFoundError"), problems
+    assert problems[1].startswith("tmpfill.py raised at import: OSError") and "No space left" in problems[1], problems
+    # Python ignores SIGXFSZ: the write past the file-size limit fails instead of killing it.
+    monkeypatch.setenv("NODRIFT_JAIL_CHECK_FILE_MB", "4")
+    for name in ("home.py", "tmpfill.py"):
+        (lab / "workspaces" / CARD / "plugins" / name).unlink()
+    plugin(lab, "import os\nopen(os.path.join(os.getcwd(), 'big'), 'wb').write(bytes(8 * 2 ** 20))\n", "big.py")
+    assert check(lab) == ["big.py raised at import: OSError: [Errno 27] File too large"]
+
+
 def test_the_envelope_check_never_runs_plugin_code_in_its_own_process(lab, monkeypatch):
     monkeypatch.delenv("NODRIFT_PLUGIN_RAN", raising=False)
     plugin(lab, "import os\nos.environ['NODRIFT_PLUGIN_RAN'] = '1'\n")
