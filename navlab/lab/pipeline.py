@@ -14,8 +14,8 @@ from pathlib import Path
 
 import numpy as np
 
-from navlab.lab.trainers import (load_policy, offline_data, online_env_config, policy_spec, trainer_config,
-                                 trainer_module)
+from navlab.lab.trainers import (install_plugins, load_policy, offline_data, online_env_config, plugin_refs,
+                                 policy_spec, trainer_config, trainer_module)
 from navlab.lab.workspace import ONLINE, ExperimentConfig
 from navlab.sim.errors import NavlabError
 
@@ -25,12 +25,20 @@ class FrozenCheckpointChanged(NavlabError):
 
 
 def generate_data(ctx) -> dict:
-    """Expert demonstrations for a dataset spec; an existing, verifying dataset is reused."""
+    """Expert demonstrations for a dataset spec; an existing, verifying dataset is reused. A spec with
+    expert layers or data transforms carries its card's workspace (so the worker jails the job): its
+    plugins are loaded here and the dataset is written in the job's run directory, the only place a
+    jailed job may write."""
+    from navlab.lab import components
     from navlab.sim.datasets import generate_expert_dataset, load_manifest
     from navlab.sim.config import default_config, default_expert_config
 
     spec = ctx.spec
-    out = Path(spec["dataset_dir"])
+    layers, transforms = plugin_refs(spec.get("expert_layers", [])), plugin_refs(spec.get("transforms", []))
+    if spec.get("workspace"):
+        components.load_plugins(Path(spec["workspace"]), ctx.job.card_id or "workspace")
+        install_plugins()
+    out = ctx.run_dir / "dataset" if spec.get("workspace") else Path(spec["dataset_dir"])
     if (out / "manifest.json").exists():
         manifest = load_manifest(out)
         ctx.log.info("reusing dataset %s (%d transitions)", out, manifest["n_transitions"])
@@ -39,7 +47,8 @@ def generate_data(ctx) -> dict:
         manifest = generate_expert_dataset(int(spec["transitions"]), out, density=float(spec["density"]),
                                            seed=int(spec["seed"]), action_noise=tuple(spec.get("action_noise", (0, 0, 0))),
                                            env_config=default_config().replace(body=spec.get("body", "kinematic")),
-                                           expert_config=default_expert_config().replace(maf=float(spec["maf"])))
+                                           expert_config=default_expert_config().replace(maf=float(spec["maf"])),
+                                           expert_layers=layers, transforms=transforms)
     ctx.artefact(out / "manifest.json", "dataset-manifest")
     ctx.progress(1.0, f"{manifest['n_transitions']} transitions")
     return {"dataset_dir": str(out), "n_transitions": manifest["n_transitions"],
@@ -109,8 +118,9 @@ def _train_dagger(ctx, exp: ExperimentConfig, cfg, seed: int) -> dict:
 
     start = time.perf_counter()
     env_config = online_env_config(exp)
+    # the relabelling expert is the demonstrations' one: with the card's expert layers
     result = run_dagger(cfg, data, jax.random.PRNGKey(seed), progress, env_config=env_config,
-                        max_steps=env_config.episode_steps)
+                        max_steps=env_config.episode_steps, expert_layers=plugin_refs(exp.dataset.expert_layers))
     path = ctx.run_dir / "policy.npz"
     last = result.rounds[-1]
     metrics = {"rounds": result.rounds,

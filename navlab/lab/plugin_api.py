@@ -8,6 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
+from navlab.sim.expert_quantities import EXPERT_QUANTITIES
 from navlab.sim.step_quantities import STEP_QUANTITIES
 
 HERE = Path(__file__).parent
@@ -16,9 +17,13 @@ EXAMPLES = HERE / "examples" / "plugins"
 
 def document() -> str:
     """The plugin API as Markdown, with every shipped example file."""
-    rows = (f"| `{k}` | {v.split('] ', 1)[0]}] | {v.split('] ', 1)[1]} |" for k, v in STEP_QUANTITIES.items())
-    table = "\n".join(rows)
-    text = (HERE / "plugin_api.md").read_text(encoding="utf-8").replace("STEP_QUANTITIES_TABLE", table)
+    text = (HERE / "plugin_api.md").read_text(encoding="utf-8").replace("STEP_QUANTITIES_TABLE", _table(STEP_QUANTITIES))
+    text = text.replace("EXPERT_QUANTITIES_TABLE", _table(EXPERT_QUANTITIES))
     for path in sorted(EXAMPLES.glob("*.py")):
         text += f"\n### {path.name}\n\n```python\n{path.read_text(encoding='utf-8').rstrip()}\n```\n"
     return text
+
+
+def _table(quantities: dict[str, str]) -> str:
+    """Markdown rows of a {key: "[shape] meaning"} dict."""
+    return "\n".join(f"| `{k}` | {v.split('] ', 1)[0]}] | {v.split('] ', 1)[1]} |" for k, v in quantities.items())

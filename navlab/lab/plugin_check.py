@@ -1,9 +1,12 @@
-"""Shape check of a workspace's plugin encoders and reward terms, by running them, inside the jail.
+"""Shape check of a workspace's plugins (encoders, reward terms, expert layers, data transforms), by
+running them, inside the jail.
 
 `problems(workspace, lab)` starts ``python -m navlab.lab.plugin_check <workspace>`` jailed (like the
 import check, navlab.lab.processes.run_python_check): the child loads the plugins, runs each encoder
 on an abstract 75-value observation (``jax.eval_shape``) and on a concrete one (for NaN), and each
-reward term on abstract then concrete step quantities; it fails with one line naming the plugin,
+reward term on abstract then concrete step quantities, each expert layer the card's dataset names (with
+its params) on abstract then concrete expert quantities of one env, and each data transform it names
+on a small synthetic dataset; it fails with one line naming the plugin,
 what it returned and what was expected. The calling (server) process never imports plugin code or JAX.
 """
 
@@ -23,7 +26,7 @@ def problems(workspace: Path, lab: Path) -> list[str]:
     from navlab.lab.components import declared
 
     # no plugin registers an encoder or reward term (read statically): nothing to run, no JAX start-up
-    if not any(kind in ("encoder", "reward_term") for kind, _ in declared(workspace)):
+    if not any(kind in ("encoder", "reward_term", "expert_layer", "data_transform") for kind, _ in declared(workspace)):
         return []
     code = "import runpy; runpy.run_module('navlab.lab.plugin_check', run_name='__main__')"
     try:
@@ -78,11 +81,67 @@ def check_loaded() -> list[str]:
     return found
 
 
+def check_demonstrations(config) -> list[str]:
+    """Run the expert layers and data transforms a card's dataset names, with its params (in the jail)."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.lab.trainers import install_plugins, plugin_refs
+    from navlab.sim import datasets, expert
+    from navlab.sim.errors import NavlabError
+    from navlab.sim.expert_quantities import EXPERT_QUANTITIES
+
+    install_plugins()
+    found = []
+    trees = 8  # M of the [M, 2] quantities
+    shapes = {k: tuple(trees if d.strip() == "M" else int(d) for d in v[1:v.index("]")].split(",") if d.strip())
+              for k, v in EXPERT_QUANTITIES.items()}
+    abstract = {k: jax.ShapeDtypeStruct(s, jnp.float32) for k, s in shapes.items()}
+    concrete = {k: jnp.full(s, 0.5, jnp.float32) for k, s in shapes.items()}
+    for name, params in plugin_refs(config.dataset.expert_layers):
+        what = f"expert layer plugin {name!r} (params {params})"
+        try:
+            [layer] = expert.resolve_layers([(name, params)])
+            out = jax.eval_shape(layer, abstract, jax.ShapeDtypeStruct((3,), jnp.float32))
+            if getattr(out, "shape", None) != (3,):
+                found.append(f"{what} returned {getattr(out, 'shape', type(out).__name__)} for one env's quantities "
+                             "and command [3]; expected a command of shape (3,)")
+            elif not np.all(np.isfinite(np.asarray(jax.jit(layer)(concrete, jnp.asarray([0.5, 0.0, 0.5]))))):
+                found.append(f"{what} returned NaN/inf for quantities all 0.5 and command [0.5, 0, 0.5]; expected "
+                             "finite values")
+        except NavlabError as exc:
+            found.append(str(exc))
+        except Exception as exc:
+            found.append(f"{what} raised on one env's quantities: {type(exc).__name__}: {exc}")
+    rng = np.random.default_rng(0)
+    n = 64
+    rows = {k: rng.uniform(0, 1, (n, *shape)).astype(dtype) for k, (dtype, shape) in datasets.ROWS.items()}
+    rows |= {"episode": np.repeat(np.arange(2), n // 2).astype(np.int64), "t": np.tile(np.arange(n // 2), 2).astype(np.int32),
+             "done": np.tile(np.arange(n // 2) == n // 2 - 1, 2)}
+    for name, params in plugin_refs(config.dataset.transforms):
+        try:
+            if name not in datasets.PLUGIN_DATA_TRANSFORMS:
+                raise NavlabError(f"data transform {name!r} is not registered by the workspace's plugins")
+            out = datasets.PLUGIN_DATA_TRANSFORMS[name](**params)({k: v.copy() for k, v in rows.items()}, rng)
+            datasets.check_transformed(rows, out, name, rows=False)
+        except NavlabError as exc:
+            found.append(f"{exc} (on a synthetic dataset of {n} rows)")
+        except Exception as exc:
+            found.append(f"data transform plugin {name!r} (params {params}) raised on a synthetic dataset of {n} "
+                         f"rows: {type(exc).__name__}: {exc}")
+    return found
+
+
 if __name__ == "__main__":
     from navlab.lab import components
+    from navlab.lab.workspace import CONFIG, load_config_text
 
-    components.load_plugins(Path(sys.argv[1]), "check")
+    workspace = Path(sys.argv[1])
+    components.load_plugins(workspace, "check")
     found = check_loaded()
+    if (workspace / CONFIG).is_file():
+        found += check_demonstrations(load_config_text((workspace / CONFIG).read_text(encoding="utf-8"), CONFIG))
     if found:
         sys.stderr.write("; ".join(found) + "\n")
         sys.exit(1)

@@ -4,7 +4,8 @@ This is what navlab's MCP tools call (one method each). Launch rules:
 
 - `launch(card)`: the workspace has a valid approval and passes the envelope, and the card is in
   planning. The card is frozen (planning becomes immutable) before the first job; then data
-  (paradigms that start from demonstrations, reused when an identical dataset exists) -> train seed 1 -> evaluate seed 1.
+  (paradigms that start from demonstrations, reused when an identical dataset exists; a card with expert layers or
+  data transforms gets its own, keyed by its plugin files too, made by a jailed job) -> train seed 1 -> evaluate seed 1.
   The evaluation job writes its results into the card with provenance.
 - `launch_replicates(card)`: the remaining planned seeds, refused until seed 1 is evaluated, and
   refused if it *cratered* unless overridden by the operator. A seed *craters* when its composite
@@ -207,13 +208,26 @@ class NavLab:
         if config.paradigm not in WITH_DATASET or config.inference_time:  # inference-time: nothing is trained
             return None
         spec = {**config.dataset.model_dump(), "body": config.body}  # demonstrations on the card's body
+        plugged = bool(config.dataset.expert_layers or config.dataset.transforms)
+        if plugged:  # the plugin code is part of what the data is: equal names with other code are another dataset
+            spec["plugins_sha256"] = self._plugins_hash(card_id)
         key = hashlib.sha256(json.dumps(spec, sort_keys=True).encode()).hexdigest()[:16]
-        spec["dataset_dir"] = str(self.root / "datasets" / key)
+        if plugged:
+            # Its plugins run, so the worker jails the job: it writes the dataset in its own run directory.
+            spec |= {"dataset_key": key, "workspace": str(self.workspaces.path(card_id))}
+        else:
+            spec["dataset_dir"] = str(self.root / "datasets" / key)
         for job in self.queue.list(state="succeeded", limit=10_000)[0] + self.queue.list(state="running")[0] + \
                 self.queue.list(state="queued")[0]:
-            if job.kind == "generate-data" and job.spec.get("dataset_dir") == spec["dataset_dir"]:
+            if job.kind == "generate-data" and (job.spec.get("dataset_key") == key if plugged
+                                                else job.spec.get("dataset_dir") == spec.get("dataset_dir")):
                 return job.id
         return self.queue.submit("generate-data", spec, card_id=card_id).id
+
+    def _plugins_hash(self, card_id: str) -> str:
+        """sha256 over the workspace's plugin files ({path: sha256}, as the approval covers them)."""
+        files = self.workspaces.content_manifest(card_id)["files"]
+        return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()
 
     def _seed_jobs(self, card_id: str, config: ExperimentConfig, seed: int, data_job: str | None) -> list[Job]:
         if config.inference_time:

@@ -57,9 +57,10 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
 def install_plugins() -> None:
     """Hand the plugin encoders and reward terms registered in this (job) process to navlab.sim, which
     never imports the lab: an encoder's factory returns its (init, apply) pair, a reward term is its
-    own function. Call after `components.load_plugins`; built-ins are skipped."""
+    own function; expert layers and data transforms go as their factories (called with the card's
+    params where the dataset is made). Call after `components.load_plugins`; built-ins are skipped."""
     from navlab.lab import components
-    from navlab.sim import nets
+    from navlab.sim import datasets, expert, nets
     from navlab.sim.train import ppo
 
     for info in components.listing("encoder"):
@@ -72,6 +73,15 @@ def install_plugins() -> None:
     for info in components.listing("reward_term"):
         if info.source != "navlab":
             ppo.PLUGIN_REWARD_TERMS[info.name] = components.get("reward_term", info.name).factory
+    for kind, target in (("expert_layer", expert.PLUGIN_EXPERT_LAYERS), ("data_transform", datasets.PLUGIN_DATA_TRANSFORMS)):
+        for info in components.listing(kind):
+            if info.source != "navlab":
+                target[info.name] = components.get(kind, info.name).factory
+
+
+def plugin_refs(refs) -> list[tuple[str, dict[str, float]]]:
+    """A config's [PluginRef] (or their JSON dicts) -> [(name, params)] as navlab.sim takes them."""
+    return [(r["name"], dict(r.get("params", {}))) if isinstance(r, dict) else (r.name, dict(r.params)) for r in refs]
 
 
 def online_trainer_config(exp: ExperimentConfig):

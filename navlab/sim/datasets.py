@@ -15,6 +15,12 @@ Rows are whole episodes, contiguous and in episode order (t = 0, 1, ...); an epi
 the next chunk (both chunks then carry its trees); only the last episode may be cut, at exactly
 ``n_transitions`` rows. Generation: ``batch`` auto-resetting envs in fixed-shape ``segment``-step
 scans (see ``_Rollout``); episodes are numbered in the order they start.
+
+Demonstration changes (a card's ``dataset``): expert layers change the expert's command before it
+is executed and labelled (navlab.sim.expert); data transforms (plugins, ``PLUGIN_DATA_TRANSFORMS``)
+rewrite the generated rows before they are written (``apply_transforms``). A transformed dataset
+keeps every key, dtype and per-row shape; its rows stay grouped in chunks whose ``episode0`` is the
+smallest episode they hold, but need no longer be whole episodes in order.
 """
 
 from __future__ import annotations
@@ -24,6 +30,7 @@ import functools
 import json
 import time
 from pathlib import Path
+from typing import Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -33,10 +40,20 @@ from navlab.sim.config import EnvConfig, ExpertConfig, default_config, default_e
 from navlab.sim.env import REWARD_TERMS, make_env
 from navlab.sim.files import sha256_file
 from navlab.sim.errors import DatasetError, EpisodesError
-from navlab.sim.expert import make_expert
+from navlab.sim.expert import make_expert, resolve_layers
 
 FORMAT = "navlab-expert-v1"
 WAYPOINTS, WAYPOINT_DT = 10, 0.5
+#: Data-transform factories registered by plugins, by name: ``factory(**params) -> transform(arrays, rng)
+#: -> arrays``. Filled in the job process by navlab.lab.trainers.install_plugins.
+PLUGIN_DATA_TRANSFORMS: dict[str, Callable] = {}
+#: The per-transition arrays (what a data transform gets and returns): dtype and per-row shape.
+ROWS = {"obs": ("float32", (75,)), "action": ("float32", (3,)), "executed": ("float32", (3,)),
+        "next_obs": ("float32", (75,)), "done": ("bool", ()), "reward": ("float32", ()),
+        "reward_terms": ("float32", (len(REWARD_TERMS),)), "waypoints": ("float32", (WAYPOINTS, 2)),
+        "pose": ("float32", (3,)), "goal": ("float32", (2,)), "episode": ("int64", ()), "t": ("int32", ())}
+#: A transform may change the row count within the envelope's order of magnitude (a factor 10 ** 0.5).
+ROW_FACTOR = 10 ** 0.5
 
 
 class _Rollout:
@@ -118,11 +135,62 @@ class _Rollout:
 
 @functools.lru_cache(maxsize=4)
 def _rollout_for(cfg: EnvConfig, ecfg: ExpertConfig, batch: int, segment: int, refill: int,
-                 action_noise: tuple[float, float, float]) -> _Rollout:
+                 action_noise: tuple[float, float, float], layers: tuple = ()) -> _Rollout:
     """One compiled rollout per configuration (a second dataset in the process skips compilation)."""
     env = make_env(cfg, privileged=True)
-    return _Rollout(env, make_expert(env, ecfg), batch, segment, refill, per_step=max(4, batch // 64),
+    return _Rollout(env, make_expert(env, ecfg, layers), batch, segment, refill, per_step=max(4, batch // 64),
                     action_noise=action_noise)
+
+
+def check_transformed(before: Mapping[str, np.ndarray], after, name: str, *, rows: bool = True) -> None:
+    """Refuse a transform's output unless it has the same keys, dtypes and per-row shapes, one row count
+    for every key and (``rows``) that count within ``ROW_FACTOR`` of the input's."""
+    where = f"data transform {name!r}"
+    if not isinstance(after, Mapping):
+        raise DatasetError(f"{where} returned {type(after).__name__}; it must return the dict of arrays it was given, "
+                           "transformed (same keys)")
+    if set(after) != set(before):
+        raise DatasetError(f"{where} returned keys {sorted(after)}; expected the same keys as its input, "
+                           f"{sorted(before)} (missing {sorted(set(before) - set(after))}, extra "
+                           f"{sorted(set(after) - set(before))})")
+    counts = set()
+    for k, v in before.items():
+        got = after[k]
+        if not isinstance(got, np.ndarray) or got.dtype != v.dtype or got.shape[1:] != v.shape[1:]:
+            shape = getattr(got, "shape", None)
+            raise DatasetError(f"{where} returned {k!r} as {type(got).__name__} {getattr(got, 'dtype', '')} "
+                               f"{shape}; expected a numpy array of dtype {v.dtype} and rows of shape "
+                               f"{v.shape[1:]} (any row count)")
+        counts.add(got.shape[0])
+        if got.dtype.kind == "f" and np.all(np.isfinite(v)) and not np.all(np.isfinite(got)):
+            raise DatasetError(f"{where} returned NaN/inf in {k!r}, whose input was finite; return finite values")
+    if len(counts) != 1:
+        raise DatasetError(f"{where} returned arrays of different row counts {sorted(counts)}; every key must keep "
+                           "one row per transition")
+    n, n0 = counts.pop(), len(before["t"])
+    if rows and not (n0 / ROW_FACTOR <= n <= n0 * ROW_FACTOR and n > 0):
+        raise DatasetError(f"{where} turned {n0} rows into {n}; keep the row count within a factor "
+                           f"{ROW_FACTOR:.2f} of its input (the envelope's order of magnitude)")
+
+
+def apply_transforms(arrays: dict[str, np.ndarray], refs: Sequence[tuple[str, Mapping[str, float]]],
+                     seed: int) -> dict[str, np.ndarray]:
+    """Run the data transforms ``[(name, params), ...]`` in order, each checked (``check_transformed``);
+    transform i gets ``np.random.default_rng([seed, i])`` so a dataset is reproducible."""
+    for i, (name, params) in enumerate(refs):
+        if name not in PLUGIN_DATA_TRANSFORMS:
+            raise DatasetError(f"data transform {name!r} is not registered in this process (registered: "
+                               f"{', '.join(sorted(PLUGIN_DATA_TRANSFORMS)) or 'none'}); register it with "
+                               f"@register('data_transform', {name!r}) in a plugins/*.py file of the card's workspace")
+        try:
+            transform = PLUGIN_DATA_TRANSFORMS[name](**dict(params))
+        except TypeError as exc:
+            raise DatasetError(f"data transform {name!r}: its factory refused params {dict(params)}: {exc}; give "
+                               "the keyword arguments it takes") from None
+        out = transform({k: v.copy() for k, v in arrays.items()}, np.random.default_rng([seed, i]))
+        check_transformed(arrays, out, name)
+        arrays = dict(out)
+    return arrays
 
 
 def _waypoints(pose: np.ndarray, steps_per_wp: int) -> np.ndarray:
@@ -169,11 +237,46 @@ class _ChunkWriter:
                 blk["rows"] = {k: v[use:] for k, v in blk["rows"].items()}
             got += use
         part = {k: np.concatenate([p[k] for p in parts]) for k in parts[0]}
-        name = f"chunk_{len(self.chunks):05d}.npz"
-        p = self.out / name
-        np.savez(p, trees=np.stack(trees), tree_mask=np.stack(masks), episode0=np.int64(part["episode"][0]), **part)
-        self.chunks.append({"file": name, "n": int(take), "bytes": p.stat().st_size, "sha256": sha256_file(p)})
+        self.chunks.append(_save_chunk(self.out, len(self.chunks), part, np.stack(trees), np.stack(masks)))
         self.n_buf -= take
+
+
+def _save_chunk(out: Path, index: int, part: dict, trees: np.ndarray, masks: np.ndarray) -> dict:
+    name = f"chunk_{index:05d}.npz"
+    p = out / name
+    np.savez(p, trees=trees, tree_mask=masks, episode0=np.int64(part["episode"].min()), **part)
+    return {"file": name, "n": int(len(part["t"])), "bytes": p.stat().st_size, "sha256": sha256_file(p)}
+
+
+class _Collector:
+    """Episode blocks kept in memory until the data transforms have run, then written in chunks; each
+    chunk carries the trees of episodes episode0..max of its rows."""
+
+    def __init__(self, out: Path, chunk_size: int, transforms, seed: int):
+        self.out, self.chunk_size, self.transforms, self.seed = out, chunk_size, transforms, seed
+        self.rows: list[dict] = []
+        self.trees: list[np.ndarray] = []
+        self.masks: list[np.ndarray] = []
+        self.chunks: list[dict] = []
+        self.rows_generated = 0
+
+    def add(self, rows: dict, trees: np.ndarray, mask: np.ndarray) -> None:
+        self.rows.append(rows)
+        self.trees.append(trees); self.masks.append(mask)  # episodes arrive in order: index = episode
+
+    def close(self) -> None:
+        arrays = {k: np.concatenate([r[k] for r in self.rows]) for k in self.rows[0]}
+        self.rows_generated = len(arrays["t"])
+        arrays = apply_transforms(arrays, self.transforms, self.seed)
+        ep = arrays["episode"]
+        if ep.size and (ep.min() < 0 or ep.max() >= len(self.trees)):
+            raise DatasetError(f"the data transforms returned episode ids {int(ep.min())}..{int(ep.max())}; they must "
+                               f"stay ids of generated episodes, 0..{len(self.trees) - 1} (keep the rows' 'episode')")
+        trees, masks = np.stack(self.trees), np.stack(self.masks)
+        for i, a in enumerate(range(0, len(ep), self.chunk_size)):
+            part = {k: v[a:a + self.chunk_size] for k, v in arrays.items()}
+            e0, e1 = int(part["episode"].min()), int(part["episode"].max())
+            self.chunks.append(_save_chunk(self.out, i, part, trees[e0:e1 + 1], masks[e0:e1 + 1]))
 
 
 def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density: float = 0.04,
@@ -181,7 +284,9 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
                             env_config: EnvConfig | None = None,
                             expert_config: ExpertConfig | None = None, segment: int = 100,
                             refill: int | None = None,
-                            action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0)) -> dict:
+                            action_noise: tuple[float, float, float] = (0.0, 0.0, 0.0),
+                            expert_layers: Sequence[tuple[str, Mapping[str, float]]] = (),
+                            transforms: Sequence[tuple[str, Mapping[str, float]]] = ()) -> dict:
     """Roll out the expert in ``batch`` auto-resetting envs until ``n_transitions`` are collected;
     write chunks and ``manifest.json`` into ``out_dir``; return the manifest.
 
@@ -191,7 +296,11 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     towards short episodes. Device work is ``segment``-step scans of fixed shape [batch];
     ``refill`` (default max(batch // 4, 16)) fresh planner fields are computed at a time.
     ``action_noise`` (std of vx, vy, vyaw; default none) perturbs the executed command while the
-    label ``action`` stays the expert's (see ``_Rollout._perturb``); rows then hold ``executed``."""
+    label ``action`` stays the expert's (see ``_Rollout._perturb``); rows then hold ``executed``.
+    ``expert_layers`` [(name, params), ...] (plugins, navlab.sim.expert.PLUGIN_EXPERT_LAYERS) change the
+    expert's command, executed and labelled; ``transforms`` [(name, params), ...]
+    (``PLUGIN_DATA_TRANSFORMS``) rewrite the rows before they are written (in memory: the dataset must
+    fit in RAM); the manifest records both."""
     noise = tuple(float(x) for x in action_noise)
     if len(noise) != 3 or not all(np.isfinite(x) and x >= 0 for x in noise):
         raise DatasetError(f"action_noise {action_noise!r} must be three finite stds >= 0 (vx, vy, vyaw), e.g. (0.2, 0.0, 0.3)")
@@ -203,7 +312,9 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     refill = int(refill or max(batch // 4, 16))
-    ro = _rollout_for(cfg, ecfg, int(batch), int(segment), refill, noise)
+    layer_refs = [(str(n), {k: float(v) for k, v in dict(p).items()}) for n, p in expert_layers]
+    transform_refs = [(str(n), {k: float(v) for k, v in dict(p).items()}) for n, p in transforms]
+    ro = _rollout_for(cfg, ecfg, int(batch), int(segment), refill, noise, resolve_layers(layer_refs))
     noise_key = jax.random.fold_in(jax.random.PRNGKey(seed), 1)  # the episode stream uses PRNGKey(seed)
     steps_per_wp = int(round(WAYPOINT_DT / cfg.ctrl_dt))
     t0 = time.time()
@@ -234,7 +345,7 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
     pool = jax.tree_util.tree_map(
         lambda x: jnp.concatenate([x[batch:], jnp.repeat(x[:1], cap - n_avail, 0)]), stack)
     carry = (s0, jnp.arange(batch, dtype=jnp.int32), jnp.int32(0), jnp.int32(n_avail), jnp.int32(batch))
-    writer = _ChunkWriter(out, chunk_size)
+    writer = _Collector(out, chunk_size, transform_refs, seed) if transform_refs else _ChunkWriter(out, chunk_size)
     open_rows: dict[int, list] = {}
     done_eps: dict[int, dict] = {}
     progress = np.zeros(0, np.int64)  # rows seen per uid (lower bound of its length until it ends)
@@ -306,6 +417,11 @@ def generate_expert_dataset(n_transitions: int, out_dir: str | Path, *, density:
         "env_config": dataclasses.asdict(cfg), "expert_config": dataclasses.asdict(ecfg), "action_noise": list(noise),
         "batch": batch, "wall_s": time.time() - t0,
     }
+    if layer_refs or transform_refs:
+        manifest |= {"expert_layers": [{"name": n, "params": p} for n, p in layer_refs],
+                     "transforms": [{"name": n, "params": p} for n, p in transform_refs]}
+    if transform_refs:
+        manifest |= {"n_transitions": sum(c["n"] for c in writer.chunks), "rows_generated": writer.rows_generated}
     (out / "manifest.json").write_text(json.dumps(manifest, indent=1, default=str))
     return manifest
 

@@ -15,11 +15,16 @@ Each step (all jit/vmap-able):
 4. safety (ours): vx <= (clear straight-ahead length, probed up to 1 m) / ``safety_horizon``, so
    the robot never sweeps into a tree while its heading still disagrees with the chord (the chord
    is checked in step 2, the swept path is not); with nothing clear it rotates in place.
+
+Expert layers (plugins, ``dataset.expert_layers``): ``layer(quantities, command [3]) -> command [3]``
+applied in order to the command of step 4, then clipped to the command box; the result is what the
+env executes AND what is labelled (``make_expert(env, config, layers)``). ``quantities`` is
+:func:`expert_quantities` (documented in navlab.sim.expert_quantities).
 """
 
 from __future__ import annotations
 
-from typing import Callable
+from typing import Callable, Mapping, Sequence
 
 import jax
 import jax.numpy as jnp
@@ -27,6 +32,13 @@ import jax.numpy as jnp
 from navlab.sim import planner
 from navlab.sim.config import ExpertConfig, default_expert_config
 from navlab.sim.env import NavEnv, State, to_body_frame
+from navlab.sim.errors import ConfigError
+from navlab.sim.expert_quantities import EXPERT_QUANTITIES
+
+#: Expert-layer factories registered by plugins, by name: ``factory(**params) -> layer``. Filled in the
+#: job process by navlab.lab.trainers.install_plugins (navlab.sim never imports the lab).
+PLUGIN_EXPERT_LAYERS: dict[str, Callable] = {}
+Layer = Callable[[dict, jax.Array], jax.Array]
 
 
 _PROBE = jnp.asarray([0.15, 0.3, 0.45, 0.6, 0.8, 1.0], jnp.float32)
@@ -43,8 +55,63 @@ def segment_clear(p: jax.Array, qs: jax.Array, trees: jax.Array, dist: float) ->
     return jnp.all(gap2 >= dist * dist, axis=0)
 
 
-def make_expert(env: NavEnv, config: ExpertConfig | None = None) -> Callable[[State], jax.Array]:
-    """Return ``act(state) -> command [3]`` for an env made with ``privileged=True``."""
+def resolve_layers(refs: Sequence[tuple[str, Mapping[str, float]]]) -> tuple[Layer, ...]:
+    """[(name, params), ...] -> the layers, each ``PLUGIN_EXPERT_LAYERS[name](**params)``."""
+    layers = []
+    for name, params in refs:
+        if name not in PLUGIN_EXPERT_LAYERS:
+            raise ConfigError(f"expert layer {name!r} is not registered in this process (registered: "
+                              f"{', '.join(sorted(PLUGIN_EXPERT_LAYERS)) or 'none'}); register it with "
+                              f"@register('expert_layer', {name!r}) in a plugins/*.py file of the card's workspace")
+        try:
+            layer = PLUGIN_EXPERT_LAYERS[name](**dict(params))
+        except TypeError as exc:
+            raise ConfigError(f"expert layer {name!r}: its factory refused params {dict(params)}: {exc}; give the "
+                              "keyword arguments it takes (see its register(..., params=...))") from None
+        if not callable(layer):
+            raise ConfigError(f"expert layer {name!r}: its factory must return layer(quantities, command) -> "
+                              f"command, got {type(layer).__name__}")
+        layers.append(layer)
+    return tuple(layers)
+
+
+def expert_quantities(env: NavEnv, state: State, command: jax.Array) -> dict[str, jax.Array]:
+    """What an expert layer may see at ``state`` (one env; keys and shapes: EXPERT_QUANTITIES)."""
+    cfg = env.config
+    pose = env.body.pose(state.body)
+    trees = state.episode.forest.trees
+    mask = state.episode.forest.mask
+    body = to_body_frame(trees, pose)
+    clearance = jnp.where(mask, jnp.linalg.norm(body, axis=-1) - cfg.tree_radius - cfg.robot_radius, 1e3)
+    i = jnp.argmin(clearance)
+    goal = to_body_frame(state.episode.goal, pose)
+    q = {"obs": state.obs, "command": command, "pose": pose, "goal_dist": jnp.linalg.norm(goal),
+         "goal_bearing": jnp.arctan2(goal[1], goal[0]), "nearest_dist": clearance[i],
+         "nearest_bearing": jnp.arctan2(body[i, 1], body[i, 0]), "trees_body": body,
+         "tree_mask": mask.astype(jnp.float32)}
+    assert set(q) == set(EXPERT_QUANTITIES), "expert_quantities and EXPERT_QUANTITIES must list the same keys"
+    return {k: jnp.asarray(v, jnp.float32) for k, v in q.items()}
+
+
+def with_layers(env: NavEnv, act: Callable[[State], jax.Array], layers: Sequence[Layer]) -> Callable[[State], jax.Array]:
+    """``act`` followed by the expert layers in order, clipped to the command box."""
+    if not layers:
+        return act
+
+    def layered(state: State) -> jax.Array:
+        command = act(state)
+        q = expert_quantities(env, state, command)
+        for layer in layers:
+            command = jnp.reshape(jnp.asarray(layer(q, command), jnp.float32), (3,))
+        return jnp.clip(command, env.cmd_low, env.cmd_high)
+
+    return layered
+
+
+def make_expert(env: NavEnv, config: ExpertConfig | None = None,
+                layers: Sequence[Layer] = ()) -> Callable[[State], jax.Array]:
+    """Return ``act(state) -> command [3]`` for an env made with ``privileged=True``, with the expert
+    layers (see :func:`resolve_layers`) applied in order."""
     if not env.privileged:
         raise ValueError("the expert needs the planner's field: build the env with make_env(..., privileged=True)")
     ec = config or default_expert_config()
@@ -78,4 +145,4 @@ def make_expert(env: NavEnv, config: ExpertConfig | None = None) -> Callable[[St
         vx = jnp.minimum(vx, free_len / ec.safety_horizon)
         return jnp.stack([vx, jnp.zeros_like(vx), vyaw])
 
-    return act
+    return with_layers(env, act, layers)

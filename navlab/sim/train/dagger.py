@@ -4,7 +4,8 @@
 r = 0 … rounds − 1:
 
     1. roll out  π_r = β_r · expert + (1 − β_r) · student  (:func:`mix_commands`, per env and step);
-    2. relabel   every visited observation with the expert's command;
+    2. relabel   every visited observation with the expert's command (after the card's expert
+                 layers, ``expert_layers``: the same expert that made the demonstrations);
     3. aggregate D ← D ∪ D_r  (:func:`aggregate`);
     4. retrain   ``bc.make_trainer(config.bc, D)`` + :func:`navlab.sim.train.common.fit`
                  (warm-started from the last round's parameters if ``warm_start``).
@@ -94,17 +95,19 @@ class DAggerResult:
     initial_params: Any
 
 
-def make_collector(env: Any, student_fn: Callable, max_steps: int, episodes: int) -> Callable:
+def make_collector(env: Any, student_fn: Callable, max_steps: int, episodes: int,
+                   expert_layers: tuple = ()) -> Callable:
     """Jitted ``collect(params, key, beta) -> (obs [T, E, 75], expert_cmd [T, E, 3], alive [T, E], outcome [E])``.
 
     Runs E = ``episodes`` fresh episodes of the privileged ``env`` for at most T = ``max_steps``
     steps (whole episodes, ``step_frozen``), driving each step with :func:`mix_commands` of the
     student ``student_fn(params, obs [E, 75])`` and the expert; every visited state is labelled with
-    the expert's command; ``alive`` marks the steps taken before the episode ended.
+    the expert's command (through ``expert_layers``, resolved layer functions); ``alive`` marks the
+    steps taken before the episode ended.
     """
     from navlab.sim.expert import make_expert
 
-    expert = jax.vmap(make_expert(env))
+    expert = jax.vmap(make_expert(env, layers=expert_layers))
     step = jax.vmap(env.step_frozen)
 
     @jax.jit
@@ -144,14 +147,17 @@ def expert_dataset(key: jax.Array, episodes: int, *, env_config: Any = None, max
 
 
 def run_dagger(config: DAggerConfig, initial_data: Mapping, key: jax.Array, progress: Callable | None = None, *,
-               env_config: Any = None, max_steps: int = 3000) -> DAggerResult:
+               env_config: Any = None, max_steps: int = 3000, expert_layers=()) -> DAggerResult:
     """DAgger (Ross et al. 2011) on the environment: BC on ``initial_data``, then ``config.rounds``
     rounds of roll out (β_r mixture) -> relabel with the expert -> aggregate -> retrain BC.
 
     initial_data: {"obs" [N, 75], "action" [N, 3]} expert demonstrations; key: the run's PRNG key
     (round r uses ``fold_in(key, r + 1)``); progress(record) is called after the initial fit and
-    every round with {"round", "beta", "rows_added", "rows_total", "rollout_success", "val_loss"}.
+    every round with {"round", "beta", "rows_added", "rows_total", "rollout_success", "val_loss"};
+    expert_layers: [(name, params), ...] of navlab.sim.expert.PLUGIN_EXPERT_LAYERS, the card's expert
+    layers, so the relabelling expert is the one that made ``initial_data``.
     """
+    from navlab.sim.expert import resolve_layers
     from navlab.sim.env import SUCCESS, make_env
     from navlab.sim.train.common import fit
 
@@ -165,7 +171,8 @@ def run_dagger(config: DAggerConfig, initial_data: Mapping, key: jax.Array, prog
                 "rows_total": int(data["obs"].shape[0]), "rollout_success": None, "val_loss": res.best_val_loss}]
     if progress is not None:
         progress(records[-1])
-    collect = make_collector(env, trainer.policy_fn, max_steps, config.episodes_per_round)
+    collect = make_collector(env, trainer.policy_fn, max_steps, config.episodes_per_round,
+                             resolve_layers(expert_layers))
     for r in range(config.rounds):
         k_round = jax.random.fold_in(key, r + 1)
         k_roll, k_fit = jax.random.split(k_round)
