@@ -91,6 +91,7 @@ def check_demonstrations(config) -> list[str]:
     from navlab.sim import datasets, expert
     from navlab.sim.errors import NavlabError
     from navlab.sim.expert_quantities import EXPERT_QUANTITIES
+    from navlab.sim.plugin_tables import instantiate
 
     install_plugins()
     found = []
@@ -121,9 +122,9 @@ def check_demonstrations(config) -> list[str]:
              "done": np.tile(np.arange(n // 2) == n // 2 - 1, 2)}
     for name, params in plugin_refs(config.dataset.transforms):
         try:
-            if name not in datasets.PLUGIN_DATA_TRANSFORMS:
-                raise NavlabError(f"data transform {name!r} is not registered by the workspace's plugins")
-            out = datasets.PLUGIN_DATA_TRANSFORMS[name](**params)({k: v.copy() for k, v in rows.items()}, rng)
+            transform = instantiate(datasets.PLUGIN_DATA_TRANSFORMS, "data_transform", name, params,
+                                    "transform(arrays, rng) -> arrays")
+            out = transform({k: v.copy() for k, v in rows.items()}, rng)
             datasets.check_transformed(rows, out, name, rows=False)
         except NavlabError as exc:
             found.append(f"{exc} (on a synthetic dataset of {n} rows)")

@@ -41,6 +41,7 @@ from navlab.sim.env import REWARD_TERMS, make_env
 from navlab.sim.files import sha256_file
 from navlab.sim.errors import DatasetError, EpisodesError
 from navlab.sim.expert import make_expert, resolve_layers
+from navlab.sim.plugin_tables import instantiate
 
 FORMAT = "navlab-expert-v1"
 WAYPOINTS, WAYPOINT_DT = 10, 0.5
@@ -178,15 +179,8 @@ def apply_transforms(arrays: dict[str, np.ndarray], refs: Sequence[tuple[str, Ma
     """Run the data transforms ``[(name, params), ...]`` in order, each checked (``check_transformed``);
     transform i gets ``np.random.default_rng([seed, i])`` so a dataset is reproducible."""
     for i, (name, params) in enumerate(refs):
-        if name not in PLUGIN_DATA_TRANSFORMS:
-            raise DatasetError(f"data transform {name!r} is not registered in this process (registered: "
-                               f"{', '.join(sorted(PLUGIN_DATA_TRANSFORMS)) or 'none'}); register it with "
-                               f"@register('data_transform', {name!r}) in a plugins/*.py file of the card's workspace")
-        try:
-            transform = PLUGIN_DATA_TRANSFORMS[name](**dict(params))
-        except TypeError as exc:
-            raise DatasetError(f"data transform {name!r}: its factory refused params {dict(params)}: {exc}; give "
-                               "the keyword arguments it takes") from None
+        transform = instantiate(PLUGIN_DATA_TRANSFORMS, "data_transform", name, params,
+                                "transform(arrays, rng) -> arrays", DatasetError)
         out = transform({k: v.copy() for k, v in arrays.items()}, np.random.default_rng([seed, i]))
         check_transformed(arrays, out, name)
         arrays = dict(out)

@@ -32,8 +32,8 @@ import jax.numpy as jnp
 from navlab.sim import planner
 from navlab.sim.config import ExpertConfig, default_expert_config
 from navlab.sim.env import NavEnv, State, to_body_frame
-from navlab.sim.errors import ConfigError
 from navlab.sim.expert_quantities import EXPERT_QUANTITIES
+from navlab.sim.plugin_tables import instantiate
 
 #: Expert-layer factories registered by plugins, by name: ``factory(**params) -> layer``. Filled in the
 #: job process by navlab.lab.trainers.install_plugins (navlab.sim never imports the lab).
@@ -57,22 +57,8 @@ def segment_clear(p: jax.Array, qs: jax.Array, trees: jax.Array, dist: float) ->
 
 def resolve_layers(refs: Sequence[tuple[str, Mapping[str, float]]]) -> tuple[Layer, ...]:
     """[(name, params), ...] -> the layers, each ``PLUGIN_EXPERT_LAYERS[name](**params)``."""
-    layers = []
-    for name, params in refs:
-        if name not in PLUGIN_EXPERT_LAYERS:
-            raise ConfigError(f"expert layer {name!r} is not registered in this process (registered: "
-                              f"{', '.join(sorted(PLUGIN_EXPERT_LAYERS)) or 'none'}); register it with "
-                              f"@register('expert_layer', {name!r}) in a plugins/*.py file of the card's workspace")
-        try:
-            layer = PLUGIN_EXPERT_LAYERS[name](**dict(params))
-        except TypeError as exc:
-            raise ConfigError(f"expert layer {name!r}: its factory refused params {dict(params)}: {exc}; give the "
-                              "keyword arguments it takes (see its register(..., params=...))") from None
-        if not callable(layer):
-            raise ConfigError(f"expert layer {name!r}: its factory must return layer(quantities, command) -> "
-                              f"command, got {type(layer).__name__}")
-        layers.append(layer)
-    return tuple(layers)
+    return tuple(instantiate(PLUGIN_EXPERT_LAYERS, "expert_layer", name, params,
+                             "layer(quantities, command) -> command") for name, params in refs)
 
 
 def expert_quantities(env: NavEnv, state: State, command: jax.Array) -> dict[str, jax.Array]:
