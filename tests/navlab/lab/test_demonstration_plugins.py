@@ -157,3 +157,35 @@ def test_the_jailed_check_passes_the_example_layer_and_names_a_wrong_layer_and_t
     [problem] = plugin_check.problems(ws, tmp_path / "lab")
     assert "expert layer plugin 'two' (params {}) returned (2,) for one env's quantities" in problem
     assert "data transform 'drop-pose' returned keys" in problem and "(missing ['pose']" in problem
+
+
+def test_a_card_with_demonstration_plugins_gets_its_own_jailed_data_job_keyed_by_its_plugin_code(tmp_path):
+    from cards.lab_store import open_lab_store
+    from navlab.lab.service import NavLab
+
+    lab = NavLab(tmp_path, open_lab_store(tmp_path))
+    exp = anchor_config("pil-control", "tiny")
+    layered = exp.model_validate({**exp.model_dump(mode="json"), "dataset": {
+        **exp.dataset.model_dump(mode="json"), "expert_layers": [{"name": "strafe-brake"}]}})
+    for card, config in (("a", layered), ("b", layered), ("c", exp), ("d", exp)):
+        lab.workspaces.create(card, "anchor:pil-control@tiny", config, None)
+        lab.workspaces.write_file(card, "plugins/strafe_brake.py", EXAMPLE.read_text())
+    lab.workspaces.write_file("b", "plugins/strafe_brake.py", EXAMPLE.read_text() + "# edited\n")
+    jobs = {card: lab.queue.get(lab._dataset_job(card, lab.workspaces.config(card))) for card in "abcd"}
+    assert jobs["a"].spec["workspace"] == str(lab.workspaces.path("a")) and "dataset_dir" not in jobs["a"].spec
+    assert jobs["a"].spec["dataset_key"] != jobs["b"].spec["dataset_key"]  # same names, other plugin code
+    assert lab.queue.get(lab._dataset_job("a", layered)).id == jobs["a"].id  # the same card reuses its job
+    # without demonstration plugins the data is the anchor's, shared, and its job runs unjailed
+    assert jobs["c"].id == jobs["d"].id and "workspace" not in jobs["c"].spec
+    assert jobs["c"].spec["dataset_dir"].startswith(str(tmp_path.resolve() / "datasets"))
+
+
+def test_the_plugin_api_documents_both_kinds_with_the_quantities_and_ships_the_example():
+    from navlab.lab import plugin_api
+
+    text = plugin_api.document()
+    for needle in ("## Expert layer (demonstrations)", "layer(quantities, command [3]) -> command [3]",
+                   "## Data transform (demonstrations)", "| `nearest_bearing` | [] |", "| `trees_body` | [M, 2] |",
+                   "### strafe_brake.py", '@register("expert_layer", "strafe-brake"'):
+        assert needle in text, needle
+    assert "EXPERT_QUANTITIES_TABLE" not in text
