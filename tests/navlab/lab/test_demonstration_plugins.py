@@ -42,6 +42,7 @@ def rows(n: int = 40) -> dict[str, np.ndarray]:
     return out | {"episode": np.repeat(np.arange(2), n // 2).astype(np.int64)}
 
 
+@pytest.mark.slow  # ~10 s on an idle 2-core machine, 30 s under the session's load (two compiles)
 def test_strafe_brake_labels_and_executes_lateral_velocity_and_a_transform_runs_before_writing(plugins, tmp_path):
     datasets.PLUGIN_DATA_TRANSFORMS["every-other"] = lambda: (lambda a, rng: {k: v[::2] for k, v in a.items()})
     m = generate_expert_dataset(2000, tmp_path, batch=16, expert_layers=[("strafe-brake", {"within": 1.0})],
