@@ -1,4 +1,4 @@
-"""Shape check of a workspace's plugin encoders and reward terms, by running them, inside the jail.
+"""Shape check of a workspace's plugin encoders, reward terms and heads, by running them, inside the jail.
 
 `problems(workspace, lab)` starts ``python -m navlab.lab.plugin_check <workspace>`` jailed (like the
 import check, navlab.lab.processes.run_python_check): the child loads the plugins, runs each encoder
@@ -13,6 +13,8 @@ import sys
 from pathlib import Path
 
 BATCH = 4
+#: Kinds whose plugins this check runs (the others are only named by the envelope).
+CHECKED_KINDS = ("encoder", "reward_term", "action_head", "tracker_head")
 
 
 def problems(workspace: Path, lab: Path) -> list[str]:
@@ -23,7 +25,7 @@ def problems(workspace: Path, lab: Path) -> list[str]:
     from navlab.lab.components import declared
 
     # no plugin registers an encoder or reward term (read statically): nothing to run, no JAX start-up
-    if not any(kind in ("encoder", "reward_term") for kind, _ in declared(workspace)):
+    if not any(kind in CHECKED_KINDS for kind, _ in declared(workspace)):
         return []
     code = "import runpy; runpy.run_module('navlab.lab.plugin_check', run_name='__main__')"
     try:
@@ -75,6 +77,39 @@ def check_loaded() -> list[str]:
                              "expected finite values")
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
+    found += _check_heads()
+    return found
+
+
+def _check_heads() -> list[str]:
+    """Action heads on core [4, 128], tracker heads on (core, obs [4, 75], tracked [4, 3]): abstract shapes
+    first (nets.check_*_plugin), then concrete values of 0.5 (a tracked command inside the box) for NaN."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.sim import nets
+    from navlab.sim.errors import ConfigError
+
+    core_dim, found = 128, []  # the pinned core's last hidden layer
+    core, obs = jnp.full((BATCH, core_dim), 0.5), jnp.full((BATCH, nets.OBS_DIM), 0.5)
+    tracked = jnp.broadcast_to(jnp.asarray([0.5, 0.0, 0.2]), (BATCH, nets.CMD_DIM))
+    heads = [("action head", name, pair, nets.check_head_plugin, core_dim, (core,), "core [4, 128]")
+             for name, pair in sorted(nets.PLUGIN_HEADS.items())]
+    heads += [("tracker head", name, pair, nets.check_tracker_plugin, nets.tracker_dims(core_dim),
+               (core, obs, tracked), "core [4, 128], obs [4, 75], tracked [4, 3]")
+              for name, pair in sorted(nets.PLUGIN_TRACKER_HEADS.items())]
+    for what, name, (init, apply), check, init_arg, inputs, shown in heads:
+        try:
+            check(name, init, apply)
+            out = apply(init(jax.random.PRNGKey(0), init_arg), *inputs)
+            if not np.all(np.isfinite(np.asarray(out))):
+                found.append(f"{what} plugin {name!r} returned non-finite commands (NaN/inf) for {shown} of 0.5; "
+                             "expected finite values")
+        except ConfigError as exc:
+            found.append(str(exc))
+        except Exception as exc:
+            found.append(f"{what} plugin {name!r} raised on {shown}: {type(exc).__name__}: {exc}")
     return found
 
 

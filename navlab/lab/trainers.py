@@ -55,20 +55,23 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
 
 
 def install_plugins() -> None:
-    """Hand the plugin encoders and reward terms registered in this (job) process to navlab.sim, which
-    never imports the lab: an encoder's factory returns its (init, apply) pair, a reward term is its
-    own function. Call after `components.load_plugins`; built-ins are skipped."""
+    """Hand the plugin encoders, action heads, tracker heads and reward terms registered in this (job)
+    process to navlab.sim, which never imports the lab: a network plugin's factory returns its (init,
+    apply) pair, a reward term is its own function. Call after `components.load_plugins`; built-ins are
+    skipped."""
     from navlab.lab import components
     from navlab.sim import nets
     from navlab.sim.train import ppo
 
-    for info in components.listing("encoder"):
-        if info.source != "navlab":
-            pair = components.get("encoder", info.name).factory()
-            if not (isinstance(pair, tuple) and len(pair) == 2 and all(callable(f) for f in pair)):
-                raise PipelineError(f"encoder plugin {info.name!r} ({info.source}): its registered factory must "
-                                    f"return (init, apply), got {type(pair).__name__}; see navlab://plugin-api")
-            nets.PLUGIN_ENCODERS[info.name] = pair
+    for kind, table in (("encoder", nets.PLUGIN_ENCODERS), ("action_head", nets.PLUGIN_HEADS),
+                        ("tracker_head", nets.PLUGIN_TRACKER_HEADS)):
+        for info in components.listing(kind):
+            if info.source != "navlab":
+                pair = components.get(kind, info.name).factory()
+                if not (isinstance(pair, tuple) and len(pair) == 2 and all(callable(f) for f in pair)):
+                    raise PipelineError(f"{kind} plugin {info.name!r} ({info.source}): its registered factory must "
+                                        f"return (init, apply), got {type(pair).__name__}; see navlab://plugin-api")
+                table[info.name] = pair
     for info in components.listing("reward_term"):
         if info.source != "navlab":
             ppo.PLUGIN_REWARD_TERMS[info.name] = components.get("reward_term", info.name).factory
@@ -99,6 +102,7 @@ def trainer_config(exp: ExperimentConfig):
     """The paradigm's default config with the workspace's overrides applied (unknown keys refused).
     Plugins loaded in this process are installed into navlab.sim first."""
     install_plugins()
+    _check_heads(exp)
     if exp.paradigm in ONLINE:
         return online_trainer_config(exp)
     if exp.paradigm == "dagger":
@@ -118,8 +122,24 @@ def dagger_trainer_config(exp: ExperimentConfig):
                      {"bc": student}, exp.paradigm, []).validate()
 
 
+def _check_heads(exp: ExperimentConfig) -> None:
+    """Refuse a head the paradigm's trainer would ignore: plugin action heads are for PIL control and
+    DAgger's student, a tracker head for PIL trajectory."""
+    if exp.network.tracker_head and exp.paradigm != "pil-trajectory":
+        raise PipelineError(f"network.tracker_head {exp.network.tracker_head!r} runs after the waypoint tracker of "
+                            f"pil-trajectory; a {exp.paradigm} card has no tracker: unset it (a plugin head that "
+                            "reads the core is network.head, for pil-control and dagger)")
+    if exp.network.head != "command" and exp.paradigm not in ("pil-control", "dagger"):
+        hint = {"pil-trajectory": "its network predicts waypoints: a head after the tracker is "
+                "network.tracker_head"}.get(exp.paradigm, "its actor is a Gaussian over the command box, "
+                                             "which keeps its own head")
+        raise PipelineError(f"network.head {exp.network.head!r} is not used by {exp.paradigm} ({hint}); "
+                            "plugin action heads train in pil-control and dagger. Set network.head = 'command'")
+
+
 def _supervised_config(exp: ExperimentConfig, cfg, overrides: dict[str, Any], extra_valid: list[str]):
-    """A supervised trainer's config (BC, trajectory, IQL): loop keys, network, then field overrides."""
+    """A supervised trainer's config (BC, trajectory, IQL): loop keys, network, then field overrides;
+    for PIL trajectory also the tracker head and the ``controller`` table (Pure Pursuit's fields)."""
     loop = cfg.loop
     for key, field in LOOP_KEYS.items():
         if key in overrides:
@@ -132,7 +152,27 @@ def _supervised_config(exp: ExperimentConfig, cfg, overrides: dict[str, Any], ex
                                                  encoder=exp.network.encoder, history=exp.network.history,
                                                  head=cfg.network.head if exp.paradigm == "pil-trajectory"
                                                  else exp.network.head)
+    if exp.paradigm == "pil-trajectory":
+        changes["network"] = dataclasses.replace(changes["network"], tracker_head=exp.network.tracker_head)
+        changes["pure_pursuit"] = _controller(cfg.pure_pursuit, exp.controller)
     return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS) + extra_valid)
+
+
+def _controller(pp, table: dict[str, float]):
+    """Pure Pursuit's config with the card's ``controller`` values (unknown keys refused, naming the valid)."""
+    fields = {f.name: f for f in dataclasses.fields(pp)}
+    unknown = sorted(set(table) - set(fields))
+    if unknown:
+        raise PipelineError(f"controller keys {unknown} are not Pure Pursuit parameters; valid: {sorted(fields)}")
+    ints = [k for k, v in table.items() if isinstance(getattr(pp, k), int) and float(v) != int(v)]
+    if ints:
+        raise PipelineError(f"controller keys {ints} take whole numbers (an index into the waypoints), got "
+                            f"{[table[k] for k in ints]}")
+    values = {k: int(v) if isinstance(getattr(pp, k), int) else float(v) for k, v in table.items()}
+    try:
+        return dataclasses.replace(pp, **values).validate()
+    except NavlabError as exc:
+        raise PipelineError(f"controller: {exc}") from None
 
 
 def policy_spec(exp: ExperimentConfig, cfg):
@@ -180,7 +220,7 @@ def offline_data(exp: ExperimentConfig, data: dict[str, np.ndarray]) -> dict[str
 
         return from_expert_dataset(data)
     keys = {"pil-control": ["obs", "action"], "dagger": ["obs", "action"],
-            "pil-trajectory": ["obs", "waypoints"]}[exp.paradigm]
+            "pil-trajectory": ["obs", "waypoints"] + (["action"] if exp.network.tracker_head else [])}[exp.paradigm]
     return {k: data[k] for k in keys}
 
 

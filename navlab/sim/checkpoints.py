@@ -130,7 +130,10 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     if isinstance(a, dict) and isinstance(b, dict):
         out = []
         for k in sorted(set(a) | set(b)):
-            out += _diff(a.get(k, "<missing>"), b.get(k, "<missing>"), f"{prefix}{k}.")
+            # a field added to a spec after the checkpoint was written reads as its None default (e.g.
+            # NetworkSpec.tracker_head): older checkpoints of the same network keep loading
+            out += _diff(a.get(k, None if b.get(k, 0) is None else "<missing>"), b.get(k, "<missing>"),
+                         f"{prefix}{k}.")
         return out
     return [] if a == b else [f"{prefix.rstrip('.')}: checkpoint has {a!r}, expected {b!r}"]
 

@@ -19,6 +19,11 @@ which returns a :class:`Network` of pure functions ``init(key) -> params`` and
 - ``"gaussian"``: (mean [..., 3] in the unit box [-1, 1], log_std [3]) — IQL actor, PPO policy.
 - ``"scalar"``: output [...] (values, Q-functions; pass ``action_input=True`` for Q(s, a)).
 
+A plugin action head (``head = "<name>"`` in :data:`PLUGIN_HEADS`) replaces the MLP's last layer: it
+reads the core's last hidden layer [..., 128] and returns a command [..., 3] (params under ``"head"``).
+A plugin tracker head (``tracker_head`` in :data:`PLUGIN_TRACKER_HEADS`, waypoint networks only) is
+applied after Pure Pursuit by :mod:`navlab.sim.train.trajectory`; its params live under ``"tracker"``.
+
 Encoders: ``"mlp"`` feeds the 75 values straight to the MLP; ``"attention"`` is the LiDAR-attention
 encoder (each beam a token with positional code i/64, 64-d embedding, multi-head self-attention, a
 learned per-token sigmoid gate α, gated mean pool) fused with a goal branch (2 → 64 → 64) and a
@@ -64,6 +69,12 @@ ENCODERS = ("mlp", "attention")
 #: modules: flax is not a dependency, and a pair's params are a pytree the checkpoint saves as is.
 PLUGIN_ENCODERS: dict[str, tuple[Callable, Callable]] = {}
 HEADS = ("command", "categorical", "waypoints", "gaussian", "scalar")
+#: Plugin action heads: name -> (init(key, core_dim) -> params, apply(params, core [..., 128]) -> command
+#: [..., 3]), filled like PLUGIN_ENCODERS. The head replaces the MLP's last layer; callers clip to the box.
+PLUGIN_HEADS: dict[str, tuple[Callable, Callable]] = {}
+#: Plugin tracker heads (pil-trajectory): name -> (init(key, dims) -> params, apply(params, core [..., 128],
+#: obs [..., 75], tracked [..., 3]) -> command [..., 3]); dims = {"core", "obs", "command"}. Filled likewise.
+PLUGIN_TRACKER_HEADS: dict[str, tuple[Callable, Callable]] = {}
 LOG_STD_MIN, LOG_STD_MAX = -5.0, 2.0
 
 
@@ -243,6 +254,7 @@ class NetworkSpec:
     attention: AttentionSpec = AttentionSpec()
     obs_dim: int = OBS_DIM
     history: int = HISTORY_LEN
+    tracker_head: str | None = None
 
     def validate(self) -> "NetworkSpec":
         """Raise :class:`ConfigError` on an unknown choice or a bad size; return self."""
@@ -251,8 +263,18 @@ class NetworkSpec:
         if self.encoder not in ENCODERS and self.encoder not in PLUGIN_ENCODERS:
             raise ConfigError(f"encoder {self.encoder!r} is unknown; use one of {list(ENCODERS) + sorted(PLUGIN_ENCODERS)}"
                               " (a plugin encoder must be registered in this process first)")
-        if self.head not in HEADS:
-            raise ConfigError(f"head {self.head!r} is unknown; use one of {list(HEADS)}")
+        if self.head not in HEADS and self.head not in PLUGIN_HEADS:
+            raise ConfigError(f"head {self.head!r} is unknown; use one of {list(HEADS) + sorted(PLUGIN_HEADS)}"
+                              " (a plugin head must be registered in this process first)")
+        if self.head not in HEADS and self.action_input:
+            raise ConfigError(f"plugin head {self.head!r} outputs a command; it cannot be a Q-network (action_input)")
+        if self.tracker_head is not None:
+            if self.head != "waypoints":
+                raise ConfigError(f"tracker_head {self.tracker_head!r} runs after the waypoint tracker: it needs "
+                                  f"head 'waypoints' (pil-trajectory), got {self.head!r}")
+            if self.tracker_head not in PLUGIN_TRACKER_HEADS:
+                raise ConfigError(f"tracker_head {self.tracker_head!r} is unknown; registered: "
+                                  f"{sorted(PLUGIN_TRACKER_HEADS) or 'none'} (register it in the workspace's plugins/)")
         if not self.hidden or any(int(h) <= 0 for h in self.hidden):
             raise ConfigError(f"hidden sizes {self.hidden!r} must be a non-empty tuple of positive ints")
         if self.head == "categorical" and self.n_bins < 2:
@@ -273,7 +295,9 @@ class NetworkSpec:
 
     @property
     def out_dim(self) -> int:
-        """Width of the MLP's last layer."""
+        """Width of the MLP's last layer (a plugin head's command: the plugin is that layer)."""
+        if self.head not in HEADS:
+            return CMD_DIM
         return {"command": CMD_DIM, "categorical": CMD_DIM * self.n_bins,
                 "waypoints": 2 * self.n_waypoints, "gaussian": CMD_DIM, "scalar": 1}[self.head]
 
@@ -304,10 +328,23 @@ def make_network(spec: NetworkSpec) -> Network:
         feat_dim = spec.attention.features if spec.encoder == "attention" else spec.obs_dim
     in_dim = feat_dim + (CMD_DIM if spec.action_input else 0)
     final_scale = 0.01 if spec.head in ("gaussian", "categorical") else 1.0
+    core_dim = int(spec.hidden[-1])
+    head = PLUGIN_HEADS.get(spec.head) if spec.head not in HEADS else None
+    if head is not None:
+        check_head_plugin(spec.head, *head, core_dim)
+    tracker = PLUGIN_TRACKER_HEADS[spec.tracker_head] if spec.tracker_head else None
+    if tracker is not None:
+        check_tracker_plugin(spec.tracker_head, *tracker, core_dim, spec.obs_dim)
 
     def init(key: jax.Array) -> Params:
         k_enc, k_mlp = jax.random.split(key)
-        params = {"mlp": mlp_init(k_mlp, in_dim, tuple(spec.hidden), spec.out_dim, final_scale)}
+        if head is None:
+            params = {"mlp": mlp_init(k_mlp, in_dim, tuple(spec.hidden), spec.out_dim, final_scale)}
+        else:  # the plugin is the last layer: every MLP layer is a hidden one (activated), params["head"] the rest
+            params = {"mlp": mlp_init(k_mlp, in_dim, tuple(spec.hidden[:-1]), core_dim)}
+            params["head"] = head[0](jax.random.fold_in(key, 1), core_dim)
+        if tracker is not None:  # fold_in: the network's own init stays that of the same card without the head
+            params["tracker"] = tracker[0](jax.random.fold_in(key, 2), tracker_dims(core_dim, spec.obs_dim))
         if spec.encoder == "attention":
             params["encoder"] = attention_init(k_enc, spec.attention)
         elif plugin is not None:  # the encoder's params live in the network's, so checkpoints carry them
@@ -336,9 +373,11 @@ def make_network(spec: NetworkSpec) -> Network:
                 raise ConfigError("this network takes an action input (action_input=True); pass action [..., 3]")
             x = jnp.concatenate([x, command_to_unit(action)], axis=-1)
         aux["features"] = x  # what the core MLP reads (the encoder's output): auxiliary losses may use it
-        for layer in params["mlp"][:-1]:
+        for layer in params["mlp"] if head is not None else params["mlp"][:-1]:
             x = act(dense_apply(layer, x))
         aux["core"] = x  # the core MLP's last hidden layer [..., 128]: the input of every head
+        if head is not None:
+            return head[1](params["head"], x), aux
         y = dense_apply(params["mlp"][-1], x)
         if spec.head == "command":
             out = unit_to_command(jnp.tanh(y))
@@ -372,6 +411,38 @@ def plugin_feature_dim(name: str, init: Callable, apply: Callable, obs_dim: int 
         raise ConfigError(f"encoder plugin {name!r} returned {shape if shape is not None else type(out).__name__} "
                           f"for obs [2, {obs_dim}]; expected features [2, F] (one array, F ≥ 1)")
     return int(shape[1])
+
+
+def tracker_dims(core_dim: int = 128, obs_dim: int = OBS_DIM) -> dict[str, int]:
+    """The ``dims`` a tracker head's init gets: widths of the core, the observation and the command."""
+    return {"core": core_dim, "obs": obs_dim, "command": CMD_DIM}
+
+
+def _abstract_command(what: str, init: Callable, apply: Callable, init_arg: Any, inputs: dict[str, int]) -> None:
+    """Run a head on abstract inputs [2, width] (``jax.eval_shape``, no compute); anything but a command
+    [2, 3] is a :class:`ConfigError` naming the plugin, what it returned and what was expected."""
+    shown = ", ".join(f"{k} [2, {w}]" for k, w in inputs.items())
+    try:
+        params = jax.eval_shape(lambda k: init(k, init_arg), jax.ShapeDtypeStruct((2,), jnp.uint32))
+        out = jax.eval_shape(apply, params, *(jax.ShapeDtypeStruct((2, w), jnp.float32) for w in inputs.values()))
+    except Exception as exc:
+        raise ConfigError(f"{what} failed on abstract inputs {shown}: {type(exc).__name__}: {exc}") from None
+    shape = getattr(out, "shape", None)
+    if shape != (2, CMD_DIM):
+        raise ConfigError(f"{what} returned {shape if shape is not None else type(out).__name__} for {shown}; "
+                          f"expected a command [2, {CMD_DIM}] (vx, vy, vyaw; one array)")
+
+
+def check_head_plugin(name: str, init: Callable, apply: Callable, core_dim: int = 128) -> None:
+    """A plugin action head maps core [B, core_dim] to a command [B, 3] (:class:`ConfigError` if not)."""
+    _abstract_command(f"action head plugin {name!r}", init, apply, core_dim, {"core": core_dim})
+
+
+def check_tracker_plugin(name: str, init: Callable, apply: Callable, core_dim: int = 128,
+                         obs_dim: int = OBS_DIM) -> None:
+    """A plugin tracker head maps (core [B, 128], obs [B, 75], tracked [B, 3]) to a command [B, 3]."""
+    _abstract_command(f"tracker head plugin {name!r}", init, apply, tracker_dims(core_dim, obs_dim),
+                      {"core": core_dim, "obs": obs_dim, "tracked": CMD_DIM})
 
 
 def param_count(params: Params) -> int:

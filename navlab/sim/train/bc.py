@@ -5,6 +5,9 @@ Swish, tanh scaled to the command ranges; Adam lr 1e-3 with 3000 warmup steps an
 batch 512; 600k steps; early stopping with patience 20 held-out evaluations.
 
 Dataset keys: ``obs`` [N, 75], ``action`` [N, 3] (physical units).
+
+A plugin action head (``network.head`` in :data:`navlab.sim.nets.PLUGIN_HEADS`) has the command head's
+loss on its own output (unclipped, so it has a gradient outside the box); the policy clips it.
 """
 
 from __future__ import annotations
@@ -68,8 +71,9 @@ def _row_loss(spec: NetworkSpec):
 
 def make_trainer(config: BCConfig, data) -> Trainer:
     """A :class:`Trainer` for PIL control on ``data`` ({"obs" [N, 75], "action" [N, 3]})."""
-    if config.network.head not in ("command", "categorical"):
-        raise ConfigError(f"BC needs network.head 'command' or 'categorical', got {config.network.head!r}")
+    if config.network.head in ("waypoints", "gaussian", "scalar"):
+        raise ConfigError(f"BC needs network.head 'command', 'categorical' or a plugin action head, got "
+                          f"{config.network.head!r}")
     if config.categorical_mode not in ("mean", "argmax"):
         raise ConfigError(f"categorical_mode {config.categorical_mode!r} must be 'mean' or 'argmax'")
     return make_supervised_trainer(KIND, config, data, target_key="action", target_shape=(3,),

@@ -30,15 +30,21 @@ def check_common(config: Any) -> None:
 def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: str,
                             target_shape: tuple, spec: NetworkSpec,
                             row_loss: Callable[[jax.Array, jax.Array], jax.Array],
-                            policy_fn: Callable[[Any, jax.Array], jax.Array]) -> Trainer:
+                            policy_fn: Callable[[Any, jax.Array], jax.Array],
+                            extra_targets: dict[str, tuple] | None = None,
+                            predict: Callable[[Any, jax.Array], Any] | None = None) -> Trainer:
     """Build a :class:`Trainer` that regresses ``data[target_key]`` from ``data["obs"]``.
 
     row_loss(prediction [b, ...], target [b, ...]) -> [b]; the training loss is its batch mean.
+    ``extra_targets`` ({key: row shape}): more dataset columns the loss reads; row_loss's target is then
+    the dict {target_key: ..., key: ...}. ``predict(params, obs)`` (params {"net", "obs_norm"}, raw obs)
+    replaces the default prediction, the network on the normalised observation.
     """
     check_common(config)
     net = make_network(spec)
-    validate_dataset(data, {"obs": (OBS_DIM,), target_key: target_shape}, name=f"{kind} dataset")
-    arrays = to_device(data, ["obs", target_key])
+    targets = {target_key: target_shape, **(extra_targets or {})}
+    validate_dataset(data, {"obs": (OBS_DIM,), **targets}, name=f"{kind} dataset")
+    arrays = to_device(data, ["obs", *targets])
     train_data, val_data = split_dataset(arrays, config.val_fraction)
     check_batch(config.batch_size, train_data["obs"].shape[0])
     if val_data is not None:
@@ -47,8 +53,12 @@ def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: st
                                config.min_lr_ratio, config.grad_clip)
     obs_norm = normalizer_fit(train_data["obs"]) if config.normalize_obs else normalizer_identity()
 
-    def predict(params, obs):
-        return net.apply(params["net"], normalize(params["obs_norm"], obs))
+    def target_of(rows):
+        return {k: rows[k] for k in targets} if extra_targets else rows[target_key]
+
+    if predict is None:
+        def predict(params, obs):
+            return net.apply(params["net"], normalize(params["obs_norm"], obs))
 
     def init(key: jax.Array) -> TrainingState:
         params = {"net": net.init(key), "obs_norm": obs_norm}
@@ -57,7 +67,7 @@ def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: st
 
     def loss_fn(net_params, norm, batch):
         pred = predict({"net": net_params, "obs_norm": norm}, batch["obs"])
-        return jnp.mean(row_loss(pred, batch[target_key]))
+        return jnp.mean(row_loss(pred, target_of(batch)))
 
     def update(state: TrainingState, batch: dict) -> tuple[TrainingState, dict]:
         # 1. gradient of the loss on the minibatch; 2. Adam step (warmup + cosine)
@@ -78,7 +88,7 @@ def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: st
     if val_data is not None:
         @jax.jit
         def evaluate(state, vd):
-            val = batched_mean(lambda rows: row_loss(predict(state.params, rows["obs"]), rows[target_key]),
+            val = batched_mean(lambda rows: row_loss(predict(state.params, rows["obs"]), target_of(rows)),
                                vd, config.eval_batch)
             return {"val_loss": val}
 

@@ -7,17 +7,26 @@ waypoints into a command (lookahead index 5, kp 1, ≤ 0.75 m/s forward, ≤ 0.7
 forward speed × max(cos θ, MAF), slowdown within 0.5 m of the goal).
 
 Dataset keys: ``obs`` [N, 75], ``waypoints`` [N, 10, 2] (metres, robot frame).
+
+A tracker head (``network.tracker_head``, a plugin of :data:`navlab.sim.nets.PLUGIN_TRACKER_HEADS`) corrects
+the tracker's command: command = head(core, obs, tracked), then clipped to the box. Pure Pursuit's vy
+is always 0; a head may add a lateral nudge. It learns from the expert's command (dataset key
+``action`` [N, 3]): loss = waypoint loss + ‖command − a*‖². Gradients stop at the head's inputs (the
+tracked command and the core features are ``stop_gradient``): the command loss trains the head alone,
+the waypoint network learns exactly as the same card without a head would (same init, same batches),
+so the head is a module after a fixed tracker and the matched control differs by the head only.
 """
 
 from __future__ import annotations
 
 import dataclasses
-from typing import Any, Callable
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
 
-from navlab.sim.nets import GOAL_DIST_SCALE_M, NetworkSpec, clip_command, make_network, normalize
+from navlab.sim.nets import (GOAL_DIST_SCALE_M, PLUGIN_TRACKER_HEADS, NetworkSpec, clip_command, make_network,
+                             normalize)
 from navlab.sim.train.common import LoopConfig, Trainer, make_pure_train
 from navlab.sim.errors import ConfigError
 from navlab.sim.train.supervised import default_loop, make_supervised_trainer
@@ -96,33 +105,56 @@ def pure_pursuit(waypoints: jax.Array, goal_dist: jax.Array, config: PurePursuit
     return clip_command(jnp.stack([vx, jnp.zeros_like(vx), vyaw], axis=-1))
 
 
-def make_waypoint_fn(spec: NetworkSpec) -> Callable[[Any, jax.Array], jax.Array]:
-    """waypoint_fn(params, obs [B, 75]) -> predicted waypoints [B, W, 2] (metres)."""
+def make_forward(spec: NetworkSpec, pp: PurePursuitConfig = PurePursuitConfig()) -> Callable:
+    """forward(params, obs [B, 75]) -> (waypoints [B, W, 2], command [B, 3]): the tracked command, corrected by
+    the tracker head when the spec has one (unclipped: the loss sees the head's own output)."""
+    pp.validate(spec.n_waypoints)
     net = make_network(spec)
-    return lambda params, obs: net.apply(params["net"], normalize(params["obs_norm"], obs))
+    head = PLUGIN_TRACKER_HEADS[spec.tracker_head][1] if spec.tracker_head else None
+
+    def forward(params, obs):
+        x = normalize(params["obs_norm"], obs)
+        waypoints, aux = net.apply_aux(params["net"], x)
+        tracked = pure_pursuit(waypoints, obs[..., 0] * GOAL_DIST_SCALE_M, pp)
+        if head is None:
+            return waypoints, tracked
+        sg = jax.lax.stop_gradient  # the head after a fixed tracker: see the module docstring
+        return waypoints, head(params["net"]["tracker"], sg(aux["core"]), x, sg(tracked))
+
+    return forward
 
 
 def make_policy_fn(spec: NetworkSpec, pp: PurePursuitConfig = PurePursuitConfig()) -> Callable:
-    """policy_fn(params, obs [B, 75]) -> command [B, 3]: predicted waypoints tracked by Pure Pursuit."""
-    pp.validate(spec.n_waypoints)
-    waypoint_fn = make_waypoint_fn(spec)
+    """policy_fn(params, obs [B, 75]) -> command [B, 3]: predicted waypoints tracked by Pure Pursuit (then
+    the tracker head, if any), clipped to the command box."""
+    forward = make_forward(spec, pp)
+    return lambda params, obs: clip_command(forward(params, obs)[1])
 
-    def policy_fn(params, obs):
-        goal_dist = obs[..., 0] * GOAL_DIST_SCALE_M
-        return pure_pursuit(waypoint_fn(params, obs), goal_dist, pp)
 
-    return policy_fn
+def _waypoint_loss(pred, target):
+    return jnp.sum(jnp.square(pred - target), axis=(-2, -1))
 
 
 def make_trainer(config: TrajectoryConfig, data) -> Trainer:
-    """A :class:`Trainer` for PIL trajectory on ``data`` ({"obs" [N, 75], "waypoints" [N, W, 2]})."""
+    """A :class:`Trainer` for PIL trajectory on ``data`` ({"obs" [N, 75], "waypoints" [N, W, 2]}, and
+    "action" [N, 3] when the network has a tracker head)."""
     spec = config.network
     if spec.head != "waypoints":
         raise ConfigError(f"PIL trajectory needs network.head 'waypoints', got {spec.head!r}")
+    if spec.tracker_head:
+        if "action" not in data:
+            raise ConfigError(f"tracker head {spec.tracker_head!r} learns from the expert's command: the dataset "
+                              "needs key 'action' [N, 3] besides 'obs' and 'waypoints'")
+        forward = make_forward(spec, config.pure_pursuit)
+        return make_supervised_trainer(
+            KIND, config, data, target_key="waypoints", target_shape=(spec.n_waypoints, 2), spec=spec,
+            extra_targets={"action": (3,)}, predict=forward,
+            row_loss=lambda pred, t: _waypoint_loss(pred[0], t["waypoints"])
+            + jnp.sum(jnp.square(pred[1] - t["action"]), axis=-1),
+            policy_fn=make_policy_fn(spec, config.pure_pursuit))
     return make_supervised_trainer(
         KIND, config, data, target_key="waypoints", target_shape=(spec.n_waypoints, 2), spec=spec,
-        row_loss=lambda pred, target: jnp.sum(jnp.square(pred - target), axis=(-2, -1)),
-        policy_fn=make_policy_fn(spec, config.pure_pursuit))
+        row_loss=_waypoint_loss, policy_fn=make_policy_fn(spec, config.pure_pursuit))
 
 
 def make_train(config: TrajectoryConfig, data):
