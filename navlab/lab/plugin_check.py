@@ -37,30 +37,17 @@ def problems(workspace: Path, lab: Path) -> list[str]:
 
 
 def check_loaded() -> list[str]:
-    """Check every plugin encoder and reward term registered in this process (run in the jail)."""
+    """Check every plugin encoder, head and reward term registered in this process (run in the jail)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from navlab.lab import trainers
-    from navlab.sim import nets
-    from navlab.sim.errors import ConfigError
     from navlab.sim.step_quantities import STEP_QUANTITIES
     from navlab.sim.train import ppo
 
     trainers.install_plugins()
-    found = []
-    for name, (init, apply) in sorted(nets.PLUGIN_ENCODERS.items()):
-        try:
-            nets.plugin_feature_dim(name, init, apply)
-            out = apply(init(jax.random.PRNGKey(0), nets.OBS_DIM), jnp.full((BATCH, nets.OBS_DIM), 0.5))
-            if not np.all(np.isfinite(np.asarray(out))):
-                found.append(f"encoder plugin {name!r} returned non-finite features (NaN/inf) for obs [4, 75] "
-                             "of 0.5; expected finite values")
-        except ConfigError as exc:
-            found.append(str(exc))
-        except Exception as exc:
-            found.append(f"encoder plugin {name!r} raised on obs [4, 75]: {type(exc).__name__}: {exc}")
+    found = _check_networks()
     shapes = {k: (BATCH, int(v[4:v.index("]")])) if v.startswith("[B, ") else (BATCH,)
               for k, v in STEP_QUANTITIES.items()}
     abstract = {k: jax.ShapeDtypeStruct(s, jnp.float32) for k, s in shapes.items()}
@@ -77,13 +64,13 @@ def check_loaded() -> list[str]:
                              "expected finite values")
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
-    found += _check_heads()
     return found
 
 
-def _check_heads() -> list[str]:
-    """Action heads on core [4, 128], tracker heads on (core, obs [4, 75], tracked [4, 3]): abstract shapes
-    first (nets.check_*_plugin), then concrete values of 0.5 (a tracked command inside the box) for NaN."""
+def _check_networks() -> list[str]:
+    """Encoders on obs [4, 75]; action heads on core [4, 128]; tracker heads on (core, obs, tracked [4, 3]):
+    abstract shapes first (nets' own checks, as make_network runs them), then values of 0.5 (a tracked
+    command inside the box) for NaN."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -91,27 +78,29 @@ def _check_heads() -> list[str]:
     from navlab.sim import nets
     from navlab.sim.errors import ConfigError
 
-    core_dim, found = 128, []  # the pinned core's last hidden layer
+    core_dim = 128  # the pinned core's last hidden layer
     core, obs = jnp.full((BATCH, core_dim), 0.5), jnp.full((BATCH, nets.OBS_DIM), 0.5)
     tracked = jnp.broadcast_to(jnp.asarray([0.5, 0.0, 0.2]), (BATCH, nets.CMD_DIM))
-    heads = [("action head", name, pair, nets.check_head_plugin, core_dim, (core,), "core [4, 128]")
-             for name, pair in sorted(nets.PLUGIN_HEADS.items())]
-    heads += [("tracker head", name, pair, nets.check_tracker_plugin, nets.tracker_dims(core_dim),
-               (core, obs, tracked), "core [4, 128], obs [4, 75], tracked [4, 3]")
-              for name, pair in sorted(nets.PLUGIN_TRACKER_HEADS.items())]
-    for what, name, (init, apply), check, init_arg, inputs, shown in heads:
-        try:
-            check(name, init, apply)
-            out = apply(init(jax.random.PRNGKey(0), init_arg), *inputs)
-            if not np.all(np.isfinite(np.asarray(out))):
-                found.append(f"{what} plugin {name!r} returned non-finite commands (NaN/inf) for {shown} of 0.5; "
-                             "expected finite values")
-        except ConfigError as exc:
-            found.append(str(exc))
-        except Exception as exc:
-            found.append(f"{what} plugin {name!r} raised on {shown}: {type(exc).__name__}: {exc}")
+    plugins = [("encoder", "features", nets.PLUGIN_ENCODERS, nets.plugin_feature_dim, nets.OBS_DIM, (obs,),
+                "obs [4, 75]"),
+               ("action head", "commands", nets.PLUGIN_HEADS, nets.check_head_plugin, core_dim, (core,),
+                "core [4, 128]"),
+               ("tracker head", "commands", nets.PLUGIN_TRACKER_HEADS, nets.check_tracker_plugin,
+                nets.tracker_dims(core_dim), (core, obs, tracked), "core [4, 128], obs [4, 75], tracked [4, 3]")]
+    found = []
+    for what, returns, table, check, init_arg, inputs, shown in plugins:
+        for name, (init, apply) in sorted(table.items()):
+            try:
+                check(name, init, apply)
+                out = apply(init(jax.random.PRNGKey(0), init_arg), *inputs)
+                if not np.all(np.isfinite(np.asarray(out))):
+                    found.append(f"{what} plugin {name!r} returned non-finite {returns} (NaN/inf) for {shown} "
+                                 "of 0.5; expected finite values")
+            except ConfigError as exc:
+                found.append(str(exc))
+            except Exception as exc:
+                found.append(f"{what} plugin {name!r} raised on {shown}: {type(exc).__name__}: {exc}")
     return found
-
 
 if __name__ == "__main__":
     from navlab.lab import components
