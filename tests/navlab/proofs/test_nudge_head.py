@@ -93,6 +93,12 @@ async def test_the_nudge_head_trains_after_the_tracker_and_adds_vy_where_the_con
         assert seed.provenance.checkpoint_hash == trained[CONTROL.card_id]["checkpoint_hash"]
         if not PLUGIN_EVALUATION:
             assert by_kind(nudge, "evaluate")["state"] == "failed"
+            # meanwhile the pinned sweep runs the nudge policy in this process (its plugins loaded), as the
+            # control's evaluate job ran its policy: same evaluation hash
+            from navlab.sim.evaluation import evaluate
+
+            swept = evaluate(policy_n, params_n, episodes=1, body=exp_n.body)
+            assert 0.0 <= swept.composite <= 100.0 and swept.eval_hash == seed.provenance.eval_config_hash
             pytest.xfail("the evaluate job of a plugin-head card needs the plugin-policy evaluation "
                          "(navlab.lab.policy_export, another part of issue 14); train and checkpoint are proven")
         # --- these run once evaluation loads plugin policies (merge of the evaluation part) ---
