@@ -4,7 +4,9 @@ the Pure Pursuit tracker, whose own vy is always 0.
 Copy into a workspace's plugins/ and set ``network.tracker_head = "lateral-nudge"``. The head reads the
 core's last hidden layer, the LiDAR ranges and the goal, and adds vy = 0.6 · tanh(·) m/s to the tracked
 command (vx and vyaw pass through). It learns from the expert's command; the tracker and the waypoint
-network do not learn from it (see navlab.sim.train.trajectory).
+network do not learn from it (see navlab.sim.train.trajectory). Its only teacher is the expert's vy: with
+the built-in expert (vy always 0) it learns to nudge by ~0 (small scale: mean |vy| ~1e-37, the control's
+composite); pair it with demonstrations that move sideways (an expert layer) for a real test.
 """
 
 import jax
