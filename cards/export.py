@@ -56,6 +56,11 @@ def card_markdown(card: Card) -> str:
             if (f := s.provenance.frozen_checkpoint) is not None:
                 out.append(f"\nSeed {s.seed} evaluated the frozen checkpoint of `{f.card_id}` seed {f.seed} "
                            f"(hash `{f.checkpoint_hash[:16]}`)")
+            if s.provenance.policy_export_hash:
+                out.append(f"\nSeed {s.seed} evaluated its exported plugin policy (sha256 "
+                           f"`{s.provenance.policy_export_hash[:16]}`)")
+            if s.provenance.unjailed:
+                out.append(f"\n**Seed {s.seed} was evaluated UNJAILED** (operator switch): {s.provenance.unjailed}")
         st = r.statistics
         if st:
             b, t = st.composite.bootstrap_ci, st.composite.t_ci

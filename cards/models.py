@@ -263,12 +263,17 @@ class FrozenCheckpointRef(_In):
 
 class Provenance(_In):
     """Where results came from: the evaluation job, the checkpoint, the evaluation configuration, and
-    for an inference-time card the frozen checkpoint it reused (absent on trained results and old cards)."""
+    for an inference-time card the frozen checkpoint it reused (absent on trained results and old cards);
+    the exported policy's hash for a plugin card; the operator's unjailed switch when it was on."""
 
     job_id: Id
     checkpoint_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
     eval_config_hash: str = Field(pattern=HEX_HASH, description="lower-case hex, 16-128 digits")
     frozen_checkpoint: FrozenCheckpointRef | None = None
+    policy_export_hash: str | None = Field(None, pattern=HEX_HASH, description="sha256 of the exported policy that "
+                                           "was evaluated (a card with plugins; absent otherwise)")
+    unjailed: str | None = Field(None, max_length=2000, description="set when the operator ran the job without the "
+                                 "sandbox (NODRIFT_ALLOW_UNJAILED=1): why")
 
 
 class DensityOutcome(_In):

@@ -110,6 +110,41 @@ def declared_in(path: Path) -> set[tuple[str, str]]:
             and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])}
 
 
+def declared_params(workspace: Path, kind: str) -> dict[str, set[str]]:
+    """{name: parameter names} of the `kind` components a workspace's plugins register with a constant
+    ``params={...}`` table (read statically; a name registered without one has no parameters)."""
+    import ast
+
+    found: dict[str, set[str]] = {}
+    for path in sorted((workspace / "plugins").glob("*.py")):
+        try:
+            tree = ast.parse(path.read_text(encoding="utf-8"))
+        except (SyntaxError, UnicodeDecodeError):
+            continue
+        for node in ast.walk(tree):
+            if (isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
+                    and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])
+                    and node.args[0].value == kind):
+                table = next((k.value for k in node.keywords if k.arg == "params"), None)
+                keys = table.keys if isinstance(table, ast.Dict) else []
+                found[node.args[1].value] = {k.value for k in keys if isinstance(k, ast.Constant)}
+    return found
+
+
+def check_filter_params(config, workspace: Path | None) -> None:
+    """A plugin filter's params are names it registered (built-ins are checked by their config, FilterSpec)."""
+    plugin = declared_params(workspace, "filter") if workspace is not None else {}
+    for spec in config.filters:
+        if spec.name in FILTER_CONFIGS:
+            continue
+        valid = plugin[spec.name] if spec.name in plugin else set(get("filter", spec.name).params) \
+            if known("filter", spec.name) else None
+        unknown = sorted(set(spec.params) - valid) if valid is not None else []
+        if unknown:
+            raise ComponentError(f"filter {spec.name!r} has no parameters {unknown}; it registered "
+                                 f"{sorted(valid) or 'none'} (its register(..., params={{...}}) table)")
+
+
 def check_names(config, workspace: Path | None) -> None:
     """Every component a configuration names is built in or declared by the workspace's plugins."""
     plugin = declared(workspace) if workspace is not None else set()
@@ -126,6 +161,7 @@ def check_names(config, workspace: Path | None) -> None:
             names = sorted({n for k, n in _REGISTRY if k == kind} | {n for k, n in plugin if k == kind})
             raise ComponentError(f"unknown {kind} {name!r}; registered: {', '.join(names) or 'none'} "
                                  "(a plugin in plugins/ may register more)")
+    check_filter_params(config, workspace)
 
 
 def load_plugins(workspace: Path, label: str) -> list[str]:

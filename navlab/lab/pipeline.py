@@ -123,17 +123,25 @@ def _train_dagger(ctx, exp: ExperimentConfig, cfg, seed: int) -> dict:
 
 
 def evaluate(ctx) -> dict:
-    """The pinned six-density sweep of a trained seed; the results go into the card with provenance."""
+    """The pinned six-density sweep of a trained seed; the results go into the card with provenance.
+
+    A policy that needs plugin code is exported by a child process and evaluated from the artefact
+    (`navlab.lab.policy_export`): this process never imports plugin code."""
+    from navlab.lab import policy_export
     from navlab.sim.evaluation import evaluate as sweep
 
     exp = ExperimentConfig.model_validate(ctx.spec["config"])
     frozen = ctx.spec.get("frozen")
     checkpoint = frozen["checkpoint"] if frozen else ctx.result_of(ctx.spec["train_job"])["checkpoint"]
-    ctx.progress(0.05, "compiling the evaluation sweep")
+    exported = policy_export.needs_export(exp, ctx.spec.get("workspace"))
+    ctx.progress(0.05, "exporting the plugin policy" if exported else "compiling the evaluation sweep")
     try:
-        policy_fn, params, checkpoint_hash = load_policy(exp, checkpoint)
+        if exported:
+            policy_fn, params, export_hash, checkpoint_hash = _exported_policy(ctx, exp, checkpoint)
+        else:
+            (policy_fn, params, checkpoint_hash), export_hash = load_policy(exp, checkpoint), None
     except NavlabError as exc:  # a file whose bytes fail its own hash, or gone
-        if not frozen:
+        if not frozen or isinstance(exc, policy_export.PolicyExportError):
             raise
         raise FrozenCheckpointChanged(f"frozen checkpoint of card {frozen['card']!r} seed {frozen['seed']} cannot "
                                       f"be used: {exc}; no result was written") from None
@@ -149,16 +157,35 @@ def evaluate(ctx) -> dict:
     np.save(ctx.run_dir / "outcomes.npy", result.outcomes)
     ctx.artefact(ctx.run_dir / "evaluation.json", "evaluation")
     ctx.artefact(ctx.run_dir / "outcomes.npy", "outcomes")
+    extra = {"policy_export_hash": export_hash} if export_hash else {}
+    extra |= {"unjailed": ctx.spec["unjailed"]} if ctx.spec.get("unjailed") else {}
     card_id = ctx.spec.get("card_id")
     if card_id:
-        record_in_card(ctx, card_id, int(ctx.spec["seed"]), result, episodes, checkpoint_hash, frozen)
+        record_in_card(ctx, card_id, int(ctx.spec["seed"]), result, episodes, checkpoint_hash, frozen, extra)
     ctx.progress(1.0, f"composite {result.composite:.2f}")
     return {"composite": result.composite, "per_density": result.to_dict()["per_density"],
-            "eval_hash": result.eval_hash, "checkpoint_hash": checkpoint_hash}
+            "eval_hash": result.eval_hash, "checkpoint_hash": checkpoint_hash, **extra}
+
+
+def _exported_policy(ctx, exp: ExperimentConfig, checkpoint: str):
+    """(policy_fn, params, export sha256, checkpoint sha256): the export child builds the policy with the
+    plugins; the checkpoint's hash is verified here, not taken from the child."""
+    from navlab.lab import policy_export
+    from navlab.sim.checkpoints import verified_hash
+    from navlab.sim.evaluation import evaluate  # noqa: F401  imported before the child writes anything
+
+    policy_export.drop_run_dir_from_path(ctx.run_dir)
+    checkpoint_hash = verified_hash(checkpoint)
+    artefact = policy_export.export_in_child(ctx.run_dir / "policy-export", exp, workspace=ctx.spec.get("workspace"),
+                                             checkpoint=checkpoint, label=ctx.spec.get("card_id") or "workspace")
+    policy_fn, params, export_hash = policy_export.load_exported(artefact)
+    ctx.artefact(artefact, "policy-export")
+    ctx.log.info("evaluating the exported policy %s (sha256 %s)", artefact, export_hash)
+    return policy_fn, params, export_hash, checkpoint_hash
 
 
 def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoint_hash: str,
-                   frozen: dict | None = None) -> None:
+                   frozen: dict | None = None, extra: dict | None = None) -> None:
     densities = []
     for density, rates in sorted(result.per_density.items()):
         n = int(rates.get("episodes", episodes))
@@ -170,7 +197,8 @@ def record_in_card(ctx, card_id: str, seed: int, result, episodes: int, checkpoi
                        provenance={"job_id": ctx.job.id, "checkpoint_hash": checkpoint_hash,
                                    "eval_config_hash": result.eval_hash}
                        | ({"frozen_checkpoint": {"card_id": frozen["card"], "seed": frozen["seed"],
-                                                 "checkpoint_hash": frozen["checkpoint_hash"]}} if frozen else {}))
+                                                 "checkpoint_hash": frozen["checkpoint_hash"]}} if frozen else {})
+                       | (extra or {}))
 
 
 def diagnose(ctx) -> dict:

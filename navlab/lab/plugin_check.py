@@ -1,4 +1,4 @@
-"""Shape check of a workspace's plugin encoders and reward terms, by running them, inside the jail.
+"""Shape check of a workspace's plugin encoders, reward terms and filters, by running them, inside the jail.
 
 `problems(workspace, lab)` starts ``python -m navlab.lab.plugin_check <workspace>`` jailed (like the
 import check, navlab.lab.processes.run_python_check): the child loads the plugins, runs each encoder
@@ -23,7 +23,7 @@ def problems(workspace: Path, lab: Path) -> list[str]:
     from navlab.lab.components import declared
 
     # no plugin registers an encoder or reward term (read statically): nothing to run, no JAX start-up
-    if not any(kind in ("encoder", "reward_term") for kind, _ in declared(workspace)):
+    if not any(kind in ("encoder", "reward_term", "filter") for kind, _ in declared(workspace)):
         return []
     code = "import runpy; runpy.run_module('navlab.lab.plugin_check', run_name='__main__')"
     try:
@@ -75,6 +75,39 @@ def check_loaded() -> list[str]:
                              "expected finite values")
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
+    found += check_filters()
+    return found
+
+
+def check_filters() -> list[str]:
+    """Each plugin filter, built with its factory's defaults, maps obs [75] and command [3] to a finite
+    command [3] (abstract, then concrete: obs of 0.5, command (0.5, 0, 0))."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.lab import components
+    from navlab.lab.workspace import FilterSpec
+    from navlab.lab.trainers import filter_of
+    from navlab.sim import nets
+
+    found = []
+    for info in components.listing("filter"):
+        if info.source == "navlab":
+            continue
+        name = info.name
+        try:
+            apply = filter_of(FilterSpec(name=name)).apply
+            obs, cmd = jnp.full((nets.OBS_DIM,), 0.5), jnp.asarray([0.5, 0.0, 0.0])
+            out = jax.eval_shape(apply, obs, cmd)
+            if getattr(out, "shape", None) != (3,) or not jnp.issubdtype(out.dtype, jnp.floating):
+                found.append(f"filter plugin {name!r} returned {getattr(out, 'shape', type(out).__name__)} for "
+                             "obs [75] and command [3]; expected a float command, shape (3,)")
+            elif not np.all(np.isfinite(np.asarray(apply(obs, cmd)))):
+                found.append(f"filter plugin {name!r} returned NaN/inf for obs [75] of 0.5 and command (0.5, 0, 0); "
+                             "expected finite values")
+        except Exception as exc:
+            found.append(f"filter plugin {name!r} raised on obs [75] and command [3]: {type(exc).__name__}: {exc}")
     return found
 
 

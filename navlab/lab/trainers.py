@@ -156,12 +156,36 @@ def make_policy(exp: ExperimentConfig, cfg):
         policy = trainer_module("pil-control").make_policy_fn(cfg.bc.network, cfg.bc.categorical_mode)
     else:
         policy = module.make_policy_fn(cfg.network, cfg.categorical_mode)
-    if exp.filters:
-        from navlab.sim.filters import load_filter
-
-        for spec in exp.filters:  # params are the filter config's fields, already checked by FilterSpec
-            policy = load_filter(spec.name, spec.params).wrap(policy)
+    for spec in exp.filters:
+        policy = filter_of(spec).wrap(policy)
     return policy
+
+
+def filter_of(spec):
+    """The `PolicyFilter` of one FilterSpec: a built-in from navlab.sim.filters (params checked by its
+    config), else the plugin filter registered in this (job) process, its params checked by name."""
+    import jax.numpy as jnp
+
+    from navlab.lab import components
+    from navlab.sim.filter_configs import FILTER_CONFIGS
+    from navlab.sim.filters import PolicyFilter, load_filter
+    from navlab.sim.nets import clip_command
+
+    if spec.name in FILTER_CONFIGS:
+        return load_filter(spec.name, spec.params)
+    component = components.get("filter", spec.name)  # unknown: ComponentError naming the registered ones
+    unknown = sorted(set(spec.params) - set(component.params))
+    if unknown:
+        raise PipelineError(f"filter plugin {spec.name!r} ({component.source}) has no parameters {unknown}; it "
+                            f"registered {sorted(component.params) or 'none'}; fix `filters` in the card's config")
+    filt = component.factory(**spec.params)
+    if not callable(filt):
+        raise PipelineError(f"filter plugin {spec.name!r} ({component.source}): its factory must return "
+                            f"filt(obs [75], command [3]) -> command [3], got {type(filt).__name__}; see "
+                            "navlab://plugin-api")
+    # Written for one observation; vectorised over any leading axes. The command box is pinned whatever it returns.
+    one = jnp.vectorize(filt, signature="(n),(k)->(k)")
+    return PolicyFilter(spec.name, dict(spec.params), lambda obs, cmd: clip_command(one(obs, cmd)))
 
 
 def online_env_config(exp: ExperimentConfig):

@@ -135,14 +135,8 @@ def _diff(a: Any, b: Any, prefix: str = "") -> list[str]:
     return [] if a == b else [f"{prefix.rstrip('.')}: checkpoint has {a!r}, expected {b!r}"]
 
 
-def load_checkpoint(path: str | os.PathLike, template: Any, *, kind: str | None = None,
-                    network: Any = None, config: Any = None) -> Checkpoint:
-    """Read a checkpoint into the structure of ``template``, verifying hash, kind, network and config.
-
-    ``network`` / ``config`` (dataclasses or dicts), when given, must equal what was stored;
-    the stored leaves must have the template's paths, shapes and dtypes. Any difference raises
-    :class:`CheckpointMismatchError` listing it; a failed hash raises :class:`CheckpointError`.
-    """
+def _read_verified(path: str | os.PathLike) -> tuple[dict, list[np.ndarray], str]:
+    """(metadata, leaves, sha256) of a checkpoint whose content matches its stored hash."""
     with _open(path) as z:
         try:
             meta_json = bytes(z["__meta__"]).decode()
@@ -155,6 +149,23 @@ def load_checkpoint(path: str | os.PathLike, template: Any, *, kind: str | None 
     if _digest(meta_json, meta["paths"], arrays) != stored_hash:
         raise CheckpointError(f"checkpoint {str(path)!r} fails its sha256 check (stored {stored_hash[:12]}…); "
                               f"the file is corrupted — use an earlier checkpoint")
+    return meta, arrays, stored_hash
+
+
+def verified_hash(path: str | os.PathLike) -> str:
+    """The sha256 of a checkpoint after checking its content against it (no network needed)."""
+    return _read_verified(path)[2]
+
+
+def load_checkpoint(path: str | os.PathLike, template: Any, *, kind: str | None = None,
+                    network: Any = None, config: Any = None) -> Checkpoint:
+    """Read a checkpoint into the structure of ``template``, verifying hash, kind, network and config.
+
+    ``network`` / ``config`` (dataclasses or dicts), when given, must equal what was stored;
+    the stored leaves must have the template's paths, shapes and dtypes. Any difference raises
+    :class:`CheckpointMismatchError` listing it; a failed hash raises :class:`CheckpointError`.
+    """
+    meta, arrays, stored_hash = _read_verified(path)
     problems: list[str] = []
     if kind is not None and meta["kind"] != kind:
         problems.append(f"kind: checkpoint is from trainer {meta['kind']!r}, expected {kind!r}")
