@@ -170,9 +170,10 @@ def evaluate(ctx) -> dict:
 def _exported_policy(ctx, exp: ExperimentConfig, checkpoint: str):
     """(policy_fn, params, export sha256, checkpoint sha256): the export child builds the policy with the
     plugins; the checkpoint's hash is verified here, not taken from the child."""
+    from jax import export  # noqa: F401  # what this process runs after the child is imported before it
     from navlab.lab import policy_export
     from navlab.sim.checkpoints import verified_hash
-    from navlab.sim.evaluation import evaluate  # noqa: F401  imported before the child writes anything
+    from navlab.sim.evaluation import evaluate  # noqa: F401
 
     policy_export.drop_run_dir_from_path(ctx.run_dir)
     checkpoint_hash = verified_hash(checkpoint)

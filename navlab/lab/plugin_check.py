@@ -87,23 +87,22 @@ def check_filters() -> list[str]:
     import numpy as np
 
     from navlab.lab import components
-    from navlab.lab.workspace import FilterSpec
-    from navlab.lab.trainers import filter_of
     from navlab.sim import nets
 
     found = []
+    obs, cmd = jnp.full((nets.OBS_DIM,), 0.5), jnp.asarray([0.5, 0.0, 0.0])
     for info in components.listing("filter"):
         if info.source == "navlab":
             continue
         name = info.name
         try:
-            apply = filter_of(FilterSpec(name=name)).apply
-            obs, cmd = jnp.full((nets.OBS_DIM,), 0.5), jnp.asarray([0.5, 0.0, 0.0])
-            out = jax.eval_shape(apply, obs, cmd)
+            filt = components.get("filter", name).factory()
+            out = jax.eval_shape(filt, obs, cmd) if callable(filt) else filt
             if getattr(out, "shape", None) != (3,) or not jnp.issubdtype(out.dtype, jnp.floating):
                 found.append(f"filter plugin {name!r} returned {getattr(out, 'shape', type(out).__name__)} for "
-                             "obs [75] and command [3]; expected a float command, shape (3,)")
-            elif not np.all(np.isfinite(np.asarray(apply(obs, cmd)))):
+                             "obs [75] and command [3]; expected a float command, shape (3,) (its factory returns "
+                             "filt(obs, command))")
+            elif not np.all(np.isfinite(np.asarray(filt(obs, cmd)))):
                 found.append(f"filter plugin {name!r} returned NaN/inf for obs [75] of 0.5 and command (0.5, 0, 0); "
                              "expected finite values")
         except Exception as exc:

@@ -144,6 +144,9 @@ class Worker:
         readable = [self.lab_root / "toolkit"] if job.kind == "diagnose" else []
         if job.spec.get("workspace"):
             readable.append(Path(job.spec["workspace"]))
+        frozen = Path((job.spec.get("frozen") or {}).get("checkpoint") or "")
+        if frozen.is_file():  # an inference-time card's checkpoint: a file of another card's job, no dependency
+            readable.append(frozen)
         dependencies: dict[str, dict[str, Any]] = {}
         for dep in job.depends_on:
             done = self.queue.get(dep)
