@@ -33,8 +33,6 @@ ARTEFACT = "policy.jaxexport"
 REQUEST = "request.json"
 ANSWER = "answer.json"
 OBS_DIM, COMMAND_DIM = 75, 3
-#: Components the trainers implement themselves; any other name in a configuration is a plugin's.
-BUILTIN_ENCODERS, BUILTIN_HEADS = ("mlp", "attention"), ("command", "categorical", "waypoints")
 #: Primitives that run Python on the host (matched as substrings of the primitive's name).
 CALLBACK_PRIMITIVES = ("callback", "debug_print")
 CALLBACK_REFUSED = ("the policy calls back into Python on the host ({found}: jax.pure_callback, io_callback or "
@@ -47,13 +45,14 @@ class PolicyExportError(NavlabError):
 
 
 def needs_export(exp, workspace: str | Path | None) -> bool:
-    """True when the policy of `exp` needs plugin code: the workspace has plugins, or it names a plugin."""
-    from navlab.sim.filter_configs import FILTER_CONFIGS
+    """True when the policy of `exp` needs plugin code: the workspace has plugins, or `exp` names a
+    component that is not built in (this process loads no plugins, so the registry holds built-ins only)."""
+    from navlab.lab import components
 
     if workspace and any((Path(workspace) / "plugins").glob("*.py")):
         return True
-    return (exp.network.encoder not in BUILTIN_ENCODERS or exp.network.head not in BUILTIN_HEADS
-            or any(f.name not in FILTER_CONFIGS for f in exp.filters))
+    wanted = [("encoder", exp.network.encoder), ("action_head", exp.network.head)]
+    return not all(components.known(kind, name) for kind, name in wanted + [("filter", f.name) for f in exp.filters])
 
 
 # -- the child: plugins loaded, the policy built and exported -------------------------------------------

@@ -255,3 +255,22 @@ async def test_a_plugin_filter_on_a_frozen_checkpoint_evaluates_through_its_expo
     exp = plugin_exp("mlp", [cap])
     _, _, honest = in_process(exp, lab / "workspaces" / INFERENCE_CARD, queue.get(train).result["checkpoint"])
     assert job.result["composite"] == pytest.approx(honest.composite)
+
+
+@pytest.mark.slow
+@pytest.mark.anyio
+async def test_a_plugin_encoder_card_trained_by_the_roles_evaluates_as_in_process(registry, tmp_path):
+    from tests.navlab.proofs.support import Design, build_and_run
+
+    design = Design("pil-control-b1", "pil-control", "anchor:pil-control@tiny", "sector encoder",
+                    plugins={"sector_encoder.py": example("sector_encoder.py")},
+                    changes={"network.encoder": "sector-pool", "trainer.steps": 60})
+    out = await build_and_run(tmp_path / "lab", design, episodes=EPISODES)
+    assert all(j["state"] == "succeeded" for j in out.jobs), out.jobs
+    [seed] = out.card.results.seeds
+    assert seed.provenance.policy_export_hash
+    queue = JobQueue(tmp_path / "lab")
+    train = next(queue.get(j["id"]) for j in out.jobs if j["kind"] == "train")
+    exp = ExperimentConfig.model_validate(train.spec["config"])
+    _, _, honest = in_process(exp, Path(train.spec["workspace"]), train.result["checkpoint"])
+    assert out.composite == pytest.approx(honest.composite)
