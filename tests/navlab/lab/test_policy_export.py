@@ -103,6 +103,14 @@ def in_process(exp: ExperimentConfig, ws: Path, checkpoint: str):
     return policy_fn, params, evaluate(policy_fn, params, episodes=EPISODES)
 
 
+def prepared(lab: Path, files: dict[str, str], encoder: str = "sector-pool"):
+    """(workspace, config, checkpoint hash): `files` in the card's plugins/, a fresh policy at lab/policy.npz."""
+    ws = workspace(lab, files)
+    components.load_plugins(ws, "setup")
+    exp = plugin_exp(encoder)
+    return ws, exp, checkpoint_of(exp, lab / "policy.npz")
+
+
 def evaluate_through_worker(lab: Path, exp: ExperimentConfig, ws: Path, checkpoint: Path, digest: str):
     """A succeeded train job holding `checkpoint`, then its evaluate job run by a real worker (jailed)."""
     store = make_card(lab, CARD)
@@ -140,10 +148,7 @@ def test_the_exported_policy_gives_the_commands_of_the_policy_built_with_its_plu
 
 def test_a_plugin_encoder_card_evaluates_jailed_from_its_export_as_in_process(registry, tmp_path):
     lab = tmp_path / "lab"
-    ws = workspace(lab, {"sector_encoder.py": example("sector_encoder.py")})
-    components.load_plugins(ws, "setup")
-    exp = plugin_exp()
-    digest = checkpoint_of(exp, lab / "policy.npz")
+    ws, exp, digest = prepared(lab, {"sector_encoder.py": example("sector_encoder.py")})
     job, card = evaluate_through_worker(lab, exp, ws, lab / "policy.npz", digest)
     assert job.state == "succeeded", job.error
     artefact = JobQueue(lab).runs / job.id / "policy-export" / policy_export.ARTEFACT
@@ -158,10 +163,7 @@ def test_a_plugin_encoder_card_evaluates_jailed_from_its_export_as_in_process(re
 
 def test_a_plugin_that_patches_the_evaluation_at_import_changes_nothing_recorded(registry, tmp_path):
     lab = tmp_path / "lab"
-    ws = workspace(lab, {"sector_encoder.py": example("sector_encoder.py")})
-    components.load_plugins(ws, "setup")
-    exp = plugin_exp()
-    digest = checkpoint_of(exp, lab / "policy.npz")
+    ws, exp, digest = prepared(lab, {"sector_encoder.py": example("sector_encoder.py")})
     _, _, honest = in_process(exp, ws, str(lab / "policy.npz"))
     (ws / "plugins" / "zz_patch.py").write_text(HOSTILE)  # the envelope refuses it; the job must hold even so
     job, card = evaluate_through_worker(lab, exp, ws, lab / "policy.npz", digest)
@@ -173,10 +175,7 @@ def test_a_plugin_that_patches_the_evaluation_at_import_changes_nothing_recorded
 
 def test_a_plugin_with_a_host_callback_is_refused_saying_so_and_nothing_is_recorded(registry, tmp_path):
     lab = tmp_path / "lab"
-    ws = workspace(lab, {"host_peek.py": CALLBACK})
-    components.load_plugins(ws, "setup")
-    exp = plugin_exp("host-peek")
-    digest = checkpoint_of(exp, lab / "policy.npz")
+    ws, exp, digest = prepared(lab, {"host_peek.py": CALLBACK}, "host-peek")
     job, card = evaluate_through_worker(lab, exp, ws, lab / "policy.npz", digest)
     assert job.state == "failed"
     assert "calls back into Python on the host (pure_callback" in job.error and "pure JAX" in job.error
@@ -220,10 +219,7 @@ def test_the_unjailed_switch_reaches_the_results_provenance_and_the_export(regis
     monkeypatch.setattr(sandbox, "jail_problem", lambda: "bwrap cannot create namespaces here (test)")
     monkeypatch.setenv(sandbox.ALLOW_UNJAILED_ENV, "1")
     lab = tmp_path / "lab"
-    ws = workspace(lab, {"sector_encoder.py": example("sector_encoder.py")})
-    components.load_plugins(ws, "setup")
-    exp = plugin_exp()
-    digest = checkpoint_of(exp, lab / "policy.npz")
+    ws, exp, digest = prepared(lab, {"sector_encoder.py": example("sector_encoder.py")})
     job, card = evaluate_through_worker(lab, exp, ws, lab / "policy.npz", digest)
     assert job.state == "succeeded", job.error
     [seed] = card.results.seeds
