@@ -140,8 +140,15 @@ def evaluate(ctx) -> dict:
             policy_fn, params, export_hash, checkpoint_hash = _exported_policy(ctx, exp, checkpoint)
         else:
             (policy_fn, params, checkpoint_hash), export_hash = load_policy(exp, checkpoint), None
+    except policy_export.PolicyExportError as exc:
+        if not frozen:
+            raise
+        # The frozen card's own plugins are not loaded: only this card's plugins/ are (and jailed with it).
+        raise policy_export.PolicyExportError(f"{exc}. If the frozen card {frozen['card']!r} was trained with "
+                                              "plugins (an encoder, a head), copy its plugin files into this card's "
+                                              "plugins/ and launch again") from None
     except NavlabError as exc:  # a file whose bytes fail its own hash, or gone
-        if not frozen or isinstance(exc, policy_export.PolicyExportError):
+        if not frozen:
             raise
         raise FrozenCheckpointChanged(f"frozen checkpoint of card {frozen['card']!r} seed {frozen['seed']} cannot "
                                       f"be used: {exc}; no result was written") from None

@@ -270,3 +270,13 @@ async def test_a_plugin_encoder_card_trained_by_the_roles_evaluates_as_in_proces
     exp = ExperimentConfig.model_validate(train.spec["config"])
     _, _, honest = in_process(exp, Path(train.spec["workspace"]), train.result["checkpoint"])
     assert out.composite == pytest.approx(honest.composite)
+
+
+def test_the_plugin_api_documents_plugin_filters_and_evaluation_by_export():
+    from navlab.lab import plugin_api
+
+    text = plugin_api.document()
+    for needle in ("## Filter (inference time)", "filt(obs [75], command [3]) -> command [3]",
+                   "## How a plugin card is evaluated", "jax.pure_callback", "### speed_cap_filter.py",
+                   '@register("filter", "speed-cap"'):
+        assert needle in text, needle
