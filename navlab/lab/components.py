@@ -97,17 +97,22 @@ def declared(workspace: Path) -> set[tuple[str, str]]:
     return found
 
 
-def declared_in(path: Path) -> set[tuple[str, str]]:
-    """(kind, name) pairs one plugin file registers with constant arguments, read statically."""
+def _register_calls(path: Path) -> list:
+    """The ``register(kind, name, ...)`` calls with constant kind and name in one plugin file (its AST)."""
     import ast
 
     try:
         tree = ast.parse(Path(path).read_text(encoding="utf-8"))
     except (SyntaxError, UnicodeDecodeError):
-        return set()
-    return {(node.args[0].value, node.args[1].value) for node in ast.walk(tree)
+        return []
+    return [node for node in ast.walk(tree)
             if isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
-            and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])}
+            and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])]
+
+
+def declared_in(path: Path) -> set[tuple[str, str]]:
+    """(kind, name) pairs one plugin file registers with constant arguments, read statically."""
+    return {(node.args[0].value, node.args[1].value) for node in _register_calls(path)}
 
 
 def declared_params(workspace: Path, kind: str) -> dict[str, set[str]]:
@@ -117,14 +122,8 @@ def declared_params(workspace: Path, kind: str) -> dict[str, set[str]]:
 
     found: dict[str, set[str]] = {}
     for path in sorted((workspace / "plugins").glob("*.py")):
-        try:
-            tree = ast.parse(path.read_text(encoding="utf-8"))
-        except (SyntaxError, UnicodeDecodeError):
-            continue
-        for node in ast.walk(tree):
-            if (isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
-                    and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])
-                    and node.args[0].value == kind):
+        for node in _register_calls(path):
+            if node.args[0].value == kind:
                 table = next((k.value for k in node.keywords if k.arg == "params"), None)
                 keys = table.keys if isinstance(table, ast.Dict) else []
                 found[node.args[1].value] = {k.value for k in keys if isinstance(k, ast.Constant)}
