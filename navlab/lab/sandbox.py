@@ -179,14 +179,15 @@ def command(argv: list[str], *, writable: Path | None, readable: Iterable[Path],
 
 
 def _processes_of(uid: int) -> int:
+    """Tasks the user runs now, threads included: RLIMIT_NPROC counts every thread, and other jails'
+    JAX processes (all `nobody`) run dozens each."""
     n = 0
     for status in Path("/proc").glob("[0-9]*/status"):
         try:
-            for line in status.read_text().splitlines():
-                if line.startswith("Uid:"):
-                    n += int(line.split()[1]) == uid
-                    break
-        except (OSError, ValueError):
+            fields = dict(line.split(":", 1) for line in status.read_text().splitlines() if ":" in line)
+            if int(fields["Uid"].split()[0]) == uid:
+                n += int(fields.get("Threads", "1"))
+        except (OSError, ValueError, KeyError):
             continue
     return n
 
