@@ -57,9 +57,10 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
 def install_plugins() -> None:
     """Hand the plugin encoders and reward terms registered in this (job) process to navlab.sim, which
     never imports the lab: an encoder's factory returns its (init, apply) pair, a reward term is its
-    own function. Call after `components.load_plugins`; built-ins are skipped."""
+    own function; expert layers and data transforms go as their factories (called with the card's
+    params where the dataset is made). Call after `components.load_plugins`; built-ins are skipped."""
     from navlab.lab import components
-    from navlab.sim import nets
+    from navlab.sim import datasets, expert, nets
     from navlab.sim.train import ppo
 
     for info in components.listing("encoder"):
@@ -72,6 +73,15 @@ def install_plugins() -> None:
     for info in components.listing("reward_term"):
         if info.source != "navlab":
             ppo.PLUGIN_REWARD_TERMS[info.name] = components.get("reward_term", info.name).factory
+    for kind, target in (("expert_layer", expert.PLUGIN_EXPERT_LAYERS), ("data_transform", datasets.PLUGIN_DATA_TRANSFORMS)):
+        for info in components.listing(kind):
+            if info.source != "navlab":
+                target[info.name] = components.get(kind, info.name).factory
+
+
+def plugin_refs(refs) -> list[tuple[str, dict[str, float]]]:
+    """A config's [PluginRef] (or their JSON dicts) -> [(name, params)] as navlab.sim takes them."""
+    return [(r["name"], dict(r.get("params", {}))) if isinstance(r, dict) else (r.name, dict(r.params)) for r in refs]
 
 
 def online_trainer_config(exp: ExperimentConfig):
@@ -170,6 +180,7 @@ def filter_of(spec):
     from navlab.sim.filter_configs import FILTER_CONFIGS
     from navlab.sim.filters import PolicyFilter, load_filter
     from navlab.sim.nets import clip_command
+    from navlab.sim.plugin_tables import instantiate
 
     if spec.name in FILTER_CONFIGS:
         return load_filter(spec.name, spec.params)
@@ -178,11 +189,8 @@ def filter_of(spec):
     if unknown:
         raise PipelineError(f"filter plugin {spec.name!r} ({component.source}) has no parameters {unknown}; it "
                             f"registered {sorted(component.params) or 'none'}; fix `filters` in the card's config")
-    filt = component.factory(**spec.params)
-    if not callable(filt):
-        raise PipelineError(f"filter plugin {spec.name!r} ({component.source}): its factory must return "
-                            f"filt(obs [75], command [3]) -> command [3], got {type(filt).__name__}; see "
-                            "navlab://plugin-api")
+    filt = instantiate({spec.name: component.factory}, "filter", spec.name, spec.params,
+                       "filt(obs [75], command [3]) -> command [3] (see navlab://plugin-api)", PipelineError)
     # Written for one observation; vectorised over any leading axes. The command box is pinned whatever it returns.
     one = jnp.vectorize(filt, signature="(n),(k)->(k)")
     return PolicyFilter(spec.name, dict(spec.params), lambda obs, cmd: clip_command(one(obs, cmd)))
