@@ -97,17 +97,51 @@ def declared(workspace: Path) -> set[tuple[str, str]]:
     return found
 
 
-def declared_in(path: Path) -> set[tuple[str, str]]:
-    """(kind, name) pairs one plugin file registers with constant arguments, read statically."""
+def _register_calls(path: Path) -> list:
+    """The ``register(kind, name, ...)`` calls with constant kind and name in one plugin file (its AST)."""
     import ast
 
     try:
         tree = ast.parse(Path(path).read_text(encoding="utf-8"))
     except (SyntaxError, UnicodeDecodeError):
-        return set()
-    return {(node.args[0].value, node.args[1].value) for node in ast.walk(tree)
+        return []
+    return [node for node in ast.walk(tree)
             if isinstance(node, ast.Call) and ast.unparse(node.func).split(".")[-1] == "register"
-            and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])}
+            and len(node.args) >= 2 and all(isinstance(a, ast.Constant) for a in node.args[:2])]
+
+
+def declared_in(path: Path) -> set[tuple[str, str]]:
+    """(kind, name) pairs one plugin file registers with constant arguments, read statically."""
+    return {(node.args[0].value, node.args[1].value) for node in _register_calls(path)}
+
+
+def declared_params(workspace: Path, kind: str) -> dict[str, set[str]]:
+    """{name: parameter names} of the `kind` components a workspace's plugins register with a constant
+    ``params={...}`` table (read statically; a name registered without one has no parameters)."""
+    import ast
+
+    found: dict[str, set[str]] = {}
+    for path in sorted((workspace / "plugins").glob("*.py")):
+        for node in _register_calls(path):
+            if node.args[0].value == kind:
+                table = next((k.value for k in node.keywords if k.arg == "params"), None)
+                keys = table.keys if isinstance(table, ast.Dict) else []
+                found[node.args[1].value] = {k.value for k in keys if isinstance(k, ast.Constant)}
+    return found
+
+
+def check_filter_params(config, workspace: Path | None) -> None:
+    """A plugin filter's params are names it registered (built-ins are checked by their config, FilterSpec)."""
+    plugin = declared_params(workspace, "filter") if workspace is not None else {}
+    for spec in config.filters:
+        if spec.name in FILTER_CONFIGS:
+            continue
+        valid = plugin[spec.name] if spec.name in plugin else set(get("filter", spec.name).params) \
+            if known("filter", spec.name) else None
+        unknown = sorted(set(spec.params) - valid) if valid is not None else []
+        if unknown:
+            raise ComponentError(f"filter {spec.name!r} has no parameters {unknown}; it registered "
+                                 f"{sorted(valid) or 'none'} (its register(..., params={{...}}) table)")
 
 
 def check_names(config, workspace: Path | None) -> None:
@@ -126,6 +160,7 @@ def check_names(config, workspace: Path | None) -> None:
             names = sorted({n for k, n in _REGISTRY if k == kind} | {n for k, n in plugin if k == kind})
             raise ComponentError(f"unknown {kind} {name!r}; registered: {', '.join(names) or 'none'} "
                                  "(a plugin in plugins/ may register more)")
+    check_filter_params(config, workspace)
 
 
 def load_plugins(workspace: Path, label: str) -> list[str]:

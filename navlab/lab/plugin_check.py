@@ -1,12 +1,13 @@
-"""Shape check of a workspace's plugins (encoders, heads, reward terms, expert layers, data transforms), by
-running them, inside the jail.
+"""Shape check of a workspace's plugins (encoders, heads, reward terms, filters, expert layers, data
+transforms), by running them, inside the jail.
 
 `problems(workspace, lab)` starts ``python -m navlab.lab.plugin_check <workspace>`` jailed (like the
 import check, navlab.lab.processes.run_python_check): the child loads the plugins, runs each encoder
 on an abstract 75-value observation (``jax.eval_shape``) and on a concrete one (for NaN), and each
 reward term on abstract then concrete step quantities, each expert layer the card's dataset names (with
 its params) on abstract then concrete expert quantities of one env, and each data transform it names
-on a small synthetic dataset; it fails with one line naming the plugin,
+on a small synthetic dataset, and each filter (its factory's defaults) on one observation and command;
+it fails with one line naming the plugin,
 what it returned and what was expected. The calling (server) process never imports plugin code or JAX.
 """
 
@@ -17,7 +18,8 @@ from pathlib import Path
 
 BATCH = 4
 #: Kinds whose plugins this check runs (the others are only named by the envelope).
-CHECKED_KINDS = ("encoder", "reward_term", "action_head", "tracker_head", "expert_layer", "data_transform")
+CHECKED_KINDS = ("encoder", "reward_term", "action_head", "tracker_head", "filter", "expert_layer",
+                 "data_transform")
 
 
 def problems(workspace: Path, lab: Path) -> list[str]:
@@ -27,7 +29,7 @@ def problems(workspace: Path, lab: Path) -> list[str]:
 
     from navlab.lab.components import declared
 
-    # no plugin registers an encoder or reward term (read statically): nothing to run, no JAX start-up
+    # no plugin registers a kind this check runs (read statically): nothing to run, no JAX start-up
     if not any(kind in CHECKED_KINDS for kind, _ in declared(workspace)):
         return []
     code = "import runpy; runpy.run_module('navlab.lab.plugin_check', run_name='__main__')"
@@ -67,6 +69,38 @@ def check_loaded() -> list[str]:
                              "expected finite values")
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
+    found += check_filters()
+    return found
+
+
+def check_filters() -> list[str]:
+    """Each plugin filter, built with its factory's defaults, maps obs [75] and command [3] to a finite
+    command [3] (abstract, then concrete: obs of 0.5, command (0.5, 0, 0))."""
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.lab import components
+    from navlab.sim import nets
+
+    found = []
+    obs, cmd = jnp.full((nets.OBS_DIM,), 0.5), jnp.asarray([0.5, 0.0, 0.0])
+    for info in components.listing("filter"):
+        if info.source == "navlab":
+            continue
+        name = info.name
+        try:
+            filt = components.get("filter", name).factory()
+            out = jax.eval_shape(filt, obs, cmd) if callable(filt) else filt
+            if getattr(out, "shape", None) != (3,) or not jnp.issubdtype(out.dtype, jnp.floating):
+                found.append(f"filter plugin {name!r} returned {getattr(out, 'shape', type(out).__name__)} for "
+                             "obs [75] and command [3]; expected a float command, shape (3,) (its factory returns "
+                             "filt(obs, command))")
+            elif not np.all(np.isfinite(np.asarray(filt(obs, cmd)))):
+                found.append(f"filter plugin {name!r} returned NaN/inf for obs [75] of 0.5 and command (0.5, 0, 0); "
+                             "expected finite values")
+        except Exception as exc:
+            found.append(f"filter plugin {name!r} raised on obs [75] and command [3]: {type(exc).__name__}: {exc}")
     return found
 
 
@@ -157,6 +191,7 @@ def _check_networks() -> list[str]:
             except Exception as exc:
                 found.append(f"{what} plugin {name!r} raised on {shown}: {type(exc).__name__}: {exc}")
     return found
+
 
 if __name__ == "__main__":
     from navlab.lab import components
