@@ -1,9 +1,11 @@
-"""Shape check of a workspace's plugin encoders and reward terms, by running them, inside the jail.
+"""Shape check of a workspace's plugin encoders, reward terms, critic features and auxiliary modules,
+by running them, inside the jail.
 
 `problems(workspace, lab)` starts ``python -m navlab.lab.plugin_check <workspace>`` jailed (like the
 import check, navlab.lab.processes.run_python_check): the child loads the plugins, runs each encoder
 on an abstract 75-value observation (``jax.eval_shape``) and on a concrete one (for NaN), and each
-reward term on abstract then concrete step quantities; it fails with one line naming the plugin,
+reward term on abstract then concrete step quantities, each critic feature on abstract then concrete
+critic quantities, each auxiliary module's init and loss (and its gradient) on a small batch; it fails with one line naming the plugin,
 what it returned and what was expected. The calling (server) process never imports plugin code or JAX.
 """
 
@@ -13,6 +15,8 @@ import sys
 from pathlib import Path
 
 BATCH = 4
+TREES = 8  # M of the critic quantities' [B, M, ...] in the check
+CHECKED_KINDS = ("encoder", "reward_term", "critic_feature", "auxiliary")
 
 
 def problems(workspace: Path, lab: Path) -> list[str]:
@@ -23,7 +27,7 @@ def problems(workspace: Path, lab: Path) -> list[str]:
     from navlab.lab.components import declared
 
     # no plugin registers an encoder or reward term (read statically): nothing to run, no JAX start-up
-    if not any(kind in ("encoder", "reward_term") for kind, _ in declared(workspace)):
+    if not any(kind in CHECKED_KINDS for kind, _ in declared(workspace)):
         return []
     code = "import runpy; runpy.run_module('navlab.lab.plugin_check', run_name='__main__')"
     try:
@@ -34,8 +38,9 @@ def problems(workspace: Path, lab: Path) -> list[str]:
     return [problem] if problem else []
 
 
-def check_loaded() -> list[str]:
-    """Check every plugin encoder and reward term registered in this process (run in the jail)."""
+def check_loaded(exp=None) -> list[str]:
+    """Check every plugin encoder, reward term, critic feature and auxiliary module registered in this
+    process (run in the jail); `exp` (the workspace's configuration) gives the params of those it names."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -46,8 +51,8 @@ def check_loaded() -> list[str]:
     from navlab.sim.step_quantities import STEP_QUANTITIES
     from navlab.sim.train import ppo
 
-    trainers.install_plugins()
-    found = []
+    found: list[str] = []
+    trainers.install_plugins(exp, problems=found)  # every plugin, with the params the config gives
     for name, (init, apply) in sorted(nets.PLUGIN_ENCODERS.items()):
         try:
             nets.plugin_feature_dim(name, init, apply)
@@ -75,14 +80,90 @@ def check_loaded() -> list[str]:
                              "expected finite values")
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
+    found += _critic_features()
+    found += _auxiliaries()
+    return found
+
+
+def _quantity_shape(doc: str) -> tuple[int, ...]:
+    """'[B, M, 2] ...' -> (BATCH, TREES, 2)."""
+    dims = doc[1:doc.index("]")].split(", ")
+    return tuple({"B": BATCH, "M": TREES}.get(d, None) or int(d) for d in dims)
+
+
+def _critic_features() -> list[str]:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.sim.step_quantities import CRITIC_QUANTITIES
+    from navlab.sim.train import ppo
+
+    shapes = {k: _quantity_shape(v) for k, v in CRITIC_QUANTITIES.items()}
+    abstract = {k: jax.ShapeDtypeStruct(s, jnp.float32) for k, s in shapes.items()}
+    concrete = {k: jnp.full(s, 0.5, jnp.float32) for k, s in shapes.items()}
+    found = []
+    for name, feature in sorted(ppo.PLUGIN_CRITIC_FEATURES.items()):
+        what = f"critic feature plugin {name!r}"
+        try:
+            out = jax.eval_shape(feature, abstract)
+            shape = getattr(out, "shape", None)
+            if shape is None or len(shape) != 2 or shape[0] != BATCH or shape[1] < 1:
+                found.append(f"{what} returned {shape if shape is not None else type(out).__name__} for {BATCH} "
+                             f"envs; expected [B, k] = ({BATCH}, k ≥ 1), e.g. x[:, None] for one value per env")
+            elif not np.all(np.isfinite(np.asarray(feature(concrete)))):
+                found.append(f"{what} returned NaN/inf when every critic quantity is 0.5; expected finite values")
+        except Exception as exc:
+            found.append(f"{what} raised on the critic quantities of {BATCH} envs: {type(exc).__name__}: {exc}")
+    return found
+
+
+def _auxiliaries() -> list[str]:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.sim import auxiliary, nets
+
+    core = 128
+    w = jax.random.normal(jax.random.PRNGKey(1), (nets.OBS_DIM, core)) / jnp.sqrt(nets.OBS_DIM)
+
+    def forward(obs):  # stands in for the policy network: the shapes its apply_aux gives
+        return {"features": obs, "core": jnp.tanh(obs @ w)}
+
+    obs = jnp.asarray(np.random.default_rng(0).uniform(0.0, 1.0, (BATCH, nets.OBS_DIM)), jnp.float32)
+    batch = {"obs": obs, "action": jnp.zeros((BATCH, 3)), "advantage": jnp.zeros((BATCH,)),
+             "target": jnp.zeros((BATCH,))}
+    dims = {"features": nets.OBS_DIM, "core": core, "obs": nets.OBS_DIM}
+    found = []
+    for name, (init, loss) in sorted(auxiliary.PLUGIN_AUXILIARY.items()):
+        what = f"auxiliary plugin {name!r}"
+        try:
+            params = init(jax.random.PRNGKey(0), dict(dims))
+            out = jax.eval_shape(lambda p: loss(p, batch, forward, jax.random.PRNGKey(2)), params)
+            if getattr(out, "shape", None) != ():
+                found.append(f"{what}'s loss returned {getattr(out, 'shape', type(out).__name__)} on a batch of "
+                             f"{BATCH}; expected one scalar, shape ()")
+                continue
+            value, grads = jax.value_and_grad(lambda p: loss(p, batch, forward, jax.random.PRNGKey(2)))(params)
+            if not (np.isfinite(float(value)) and all(np.all(np.isfinite(np.asarray(g)))
+                                                      for g in jax.tree_util.tree_leaves(grads))):
+                found.append(f"{what}'s loss or its gradient is NaN/inf on a batch of {BATCH} observations in "
+                             "[0, 1]; expected finite values")
+        except Exception as exc:
+            found.append(f"{what} raised on a batch of {BATCH} (dims {dims}): {type(exc).__name__}: {exc}")
     return found
 
 
 if __name__ == "__main__":
     from navlab.lab import components
 
-    components.load_plugins(Path(sys.argv[1]), "check")
-    found = check_loaded()
+    from navlab.lab.workspace import CONFIG, load_config_text
+
+    workspace = Path(sys.argv[1])
+    components.load_plugins(workspace, "check")
+    config = workspace / CONFIG
+    found = check_loaded(load_config_text(config.read_text(encoding="utf-8"), CONFIG) if config.is_file() else None)
     if found:
         sys.stderr.write("; ".join(found) + "\n")
         sys.exit(1)

@@ -54,12 +54,15 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
     return dataclasses.replace(cfg, **changes)
 
 
-def install_plugins() -> None:
-    """Hand the plugin encoders and reward terms registered in this (job) process to navlab.sim, which
-    never imports the lab: an encoder's factory returns its (init, apply) pair, a reward term is its
-    own function. Call after `components.load_plugins`; built-ins are skipped."""
+def install_plugins(exp: ExperimentConfig | None = None, problems: list[str] | None = None) -> None:
+    """Hand the plugins registered in this (job) process to navlab.sim, which never imports the lab: an
+    encoder's factory returns its (init, apply) pair, a reward term is its own function; a critic
+    feature's and an auxiliary module's factory is called with the params `exp` gives it (with `exp`,
+    only those it names; without, every one with its defaults). With `problems` (the shape check) every
+    one is built, those `exp` names with their params, and each failure is appended instead of raised.
+    Call after `components.load_plugins`; built-ins are skipped."""
     from navlab.lab import components
-    from navlab.sim import nets
+    from navlab.sim import auxiliary, nets
     from navlab.sim.train import ppo
 
     for info in components.listing("encoder"):
@@ -72,17 +75,66 @@ def install_plugins() -> None:
     for info in components.listing("reward_term"):
         if info.source != "navlab":
             ppo.PLUGIN_REWARD_TERMS[info.name] = components.get("reward_term", info.name).factory
+    if exp is not None and exp.paradigm not in ONLINE and exp.critic_features:
+        wrong = (f"critic_features {[c.name for c in exp.critic_features]} are for the PPO paradigms (ppo, "
+                 f"ppo-privileged), which have a critic; {exp.paradigm} has none: remove them")
+        if problems is None:
+            raise PipelineError(wrong)
+        problems.append(wrong)
+    critic = {} if exp is None else {c.name: c.params for c in exp.critic_features}
+    for name, feature in _built("critic_feature", critic, exp is None or problems is not None, problems,
+                                "feature(q) -> [B, k]", callable):
+        ppo.PLUGIN_CRITIC_FEATURES[name] = feature
+    aux = {} if exp is None else {a.name: a.params for a in exp.network.auxiliary}
+    for name, pair in _built("auxiliary", aux, exp is None or problems is not None, problems, "(init, loss)",
+                             lambda f: isinstance(f, tuple) and len(f) == 2 and all(callable(g) for g in f)):
+        auxiliary.PLUGIN_AUXILIARY[name] = pair
+
+
+def _built(kind: str, configured: dict[str, dict], every: bool, problems: list[str] | None, returns: str,
+           ok) -> list[tuple[str, Any]]:
+    """(name, factory(**params)) of the plugins of `kind` registered here: the `configured` ones with their
+    params (and, if `every`, the rest with their defaults). A factory that refuses its params or returns
+    the wrong thing is a PipelineError naming it (appended to `problems` when given)."""
+    from navlab.lab import components
+
+    built = []
+    for info in components.listing(kind):
+        if info.source == "navlab" or not (every or info.name in configured):
+            continue
+        params = configured.get(info.name, {})
+        try:
+            try:
+                value = components.get(kind, info.name).factory(**params)
+            except TypeError as exc:
+                raise PipelineError(f"{kind} plugin {info.name!r} ({info.source}) refused params {params}: {exc}; "
+                                    f"its registered params are {info.params or 'none'}") from None
+            if not ok(value):
+                raise PipelineError(f"{kind} plugin {info.name!r} ({info.source}): its registered factory must "
+                                    f"return {returns}, got {type(value).__name__}; see navlab://plugin-api")
+        except PipelineError as exc:
+            if problems is None:
+                raise
+            problems.append(str(exc))
+            continue
+        built.append((info.name, value))
+    return built
 
 
 def online_trainer_config(exp: ExperimentConfig):
     """PPO's config for a workspace: ``trainer`` keys are PPOConfig fields (``total_steps`` in env
     steps, ``num_envs``, ...); ``network`` sets the actor's hidden sizes and encoder (the critic keeps
-    its own); ``reward`` sets reward-term scales by name."""
+    its own) and its auxiliary modules; ``reward`` sets reward-term scales by name; ``critic_features``
+    are the critic's plugin inputs. Plugin names are checked when the trainer is built, not here: the
+    evaluation loads the actor's checkpoint with no plugin present."""
+    from navlab.sim.auxiliary import AuxTerm
     from navlab.sim.train import ppo
 
     cfg = ppo.default_config(privileged=exp.paradigm == "ppo-privileged")
     changes: dict[str, Any] = {"policy": dataclasses.replace(cfg.policy, hidden=tuple(exp.network.hidden),
-                                                             encoder=exp.network.encoder)}
+                                                             encoder=exp.network.encoder),
+                               "critic_features": tuple(c.name for c in exp.critic_features),
+                               "auxiliary": tuple(AuxTerm(a.name, float(a.weight)) for a in exp.network.auxiliary)}
     if exp.reward:
         valid = {f.name for f in dataclasses.fields(cfg.rewards)}
         bad = sorted(set(exp.reward) - valid - set(ppo.PLUGIN_REWARD_TERMS))
@@ -98,7 +150,7 @@ def online_trainer_config(exp: ExperimentConfig):
 def trainer_config(exp: ExperimentConfig):
     """The paradigm's default config with the workspace's overrides applied (unknown keys refused).
     Plugins loaded in this process are installed into navlab.sim first."""
-    install_plugins()
+    install_plugins(exp)
     if exp.paradigm in ONLINE:
         return online_trainer_config(exp)
     if exp.paradigm == "dagger":

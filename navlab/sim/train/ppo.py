@@ -19,6 +19,10 @@ log-std); the sampled unit action is clipped to [-1, 1] and rescaled to the comm
 Value: MLP (512, 256, 128). Privileged critic (``default_config(privileged=True)``): the value
 network also reads the planner's 10 body-frame waypoints (20 values / 5 m) and the
 waypoint-progress term (displacement along the planned path, m) is on.
+Plugins: critic-only features (``critic_features``, :data:`PLUGIN_CRITIC_FEATURES`) are appended to
+the value network's input, never the actor's; auxiliary losses (``auxiliary``, navlab.sim.auxiliary)
+are added to the loss on the actor's encoder features / core. Neither is in the saved policy, so a
+checkpoint loads and evaluates with no plugin present.
 Defaults: paper appendix B (lr 3e-4, ε 0.15, entropy 0.003, γ 0.997, λ 0.97, 512 envs, unroll 25,
 8 updates per batch). Ours: reward_scaling 0.01 (values O(10) so one global-norm clip serves both
 networks), no value clipping, waypoint-progress scale 50, stuck = moved < 0.1 m/s · dt.
@@ -32,6 +36,7 @@ from typing import Any, Callable, NamedTuple
 import jax
 import jax.numpy as jnp
 
+from navlab.sim import auxiliary
 from navlab.sim.env import COLLISION, FALL, RUNNING, SUCCESS, NavEnv, to_body_frame
 from navlab.sim.losses import gae, ppo_loss
 from navlab.sim.nets import (OBS_DIM, NetworkSpec, clip_command, gaussian_entropy, gaussian_log_prob,
@@ -41,6 +46,7 @@ from navlab.sim.train.common import (LoopConfig, Trainer, make_optimizer, make_p
 from navlab.sim.errors import ConfigError
 
 KIND = "ppo"
+TRAINABLE = ("policy", "value", "aux")  # learner params the optimiser updates ("aux" only with auxiliaries)
 N_WAYPOINTS = 10  # planner waypoints the privileged critic reads (every 2nd of 20 path cells)
 WAYPOINT_SCALE_M = 5.0
 
@@ -94,6 +100,10 @@ class PPOConfig:
     stuck_speed: float = 0.1
     #: plugin reward terms (name, scale), functions in :data:`PLUGIN_REWARD_TERMS`; logged as reward/<name>
     plugin_rewards: tuple[tuple[str, float], ...] = ()
+    #: plugin critic-only features, in order, functions in :data:`PLUGIN_CRITIC_FEATURES` (value input only)
+    critic_features: tuple[str, ...] = ()
+    #: plugin auxiliary losses on the actor (navlab.sim.auxiliary.PLUGIN_AUXILIARY); logged as aux/<name>
+    auxiliary: tuple[auxiliary.AuxTerm, ...] = ()
 
     @property
     def steps_per_iteration(self) -> int:
@@ -146,6 +156,18 @@ class PPOConfig:
                               f"{sorted(PLUGIN_REWARD_TERMS) or 'none'}); the lab installs a workspace's plugins first")
         return self
 
+    def check_plugins(self) -> None:
+        """Critic features and auxiliary modules are registered in this process (needed to train, not to
+        load or evaluate the policy, which holds neither)."""
+        missing = sorted(n for n in self.critic_features if n not in PLUGIN_CRITIC_FEATURES)
+        if missing:
+            raise ConfigError(f"critic features {missing} are not registered in this process (registered: "
+                              f"{sorted(PLUGIN_CRITIC_FEATURES) or 'none'}); the lab installs a workspace's "
+                              "plugins first")
+        if len(set(self.critic_features)) != len(self.critic_features):
+            raise ConfigError(f"critic features {list(self.critic_features)} name one feature twice; list each once")
+        auxiliary.check(tuple(self.auxiliary))
+
 
 def default_config(privileged: bool = False) -> PPOConfig:
     """The paper's PPO configuration (a fresh frozen object; derive with dataclasses.replace).
@@ -163,6 +185,51 @@ def default_config(privileged: bool = False) -> PPOConfig:
 #: quantities (keys: navlab.sim.step_quantities.STEP_QUANTITIES, filled in transition_reward_terms).
 #: The lab fills this mapping in the job process (navlab.lab.trainers.install_plugins).
 PLUGIN_REWARD_TERMS: dict[str, Callable[[dict], jax.Array]] = {}
+
+
+#: Plugin critic-only features of this process: name -> feature(q) -> [B, k], a pure JAX function of the
+#: critic's quantities (keys: navlab.sim.step_quantities.CRITIC_QUANTITIES, built in critic_quantities),
+#: its parameters already bound by the lab (navlab.lab.trainers.install_plugins calls factory(**params)).
+PLUGIN_CRITIC_FEATURES: dict[str, Callable[[dict], jax.Array]] = {}
+
+
+def critic_quantities(env: NavEnv, s: Any, waypoints: jax.Array | None) -> dict[str, jax.Array]:
+    """What a critic feature sees of a batched env state [B] (CRITIC_QUANTITIES), all float32.
+
+    Computed from the true map (the privileged information a critic may use and an actor may not):
+    trees in the body frame, and the clearance from the robot's edge to the nearest trunk or wall.
+    """
+    c = env.config
+    pose, mask = jax.vmap(env.body.pose)(s.body), s.episode.forest.mask.astype(jnp.float32)
+    trees = jax.vmap(to_body_frame)(s.episode.forest.trees, pose)                     # [B, M, 2]
+    dist = jnp.linalg.norm(trees, axis=-1) - c.tree_radius - c.robot_radius           # [B, M]
+    tree_gap = jnp.min(jnp.where(mask > 0, dist, jnp.inf), axis=-1)
+    xy = pose[:, :2]
+    wall_gap = jnp.minimum(jnp.min(xy, -1), jnp.min(c.room_size - xy, -1)) - c.robot_radius
+    nearest = jnp.argmin(jnp.where(mask > 0, dist, jnp.inf), axis=-1)
+    q = {"obs": s.obs, "clearance": jnp.minimum(tree_gap, wall_gap), "tree_clearance": tree_gap,
+         "wall_clearance": wall_gap, "nearest_tree": jnp.take_along_axis(trees, nearest[:, None, None], 1)[:, 0],
+         "trees": trees, "tree_mask": mask, "goal_dist": s.goal_dist}
+    if waypoints is not None:
+        q["waypoints"] = waypoints
+    return {k: jnp.asarray(v, jnp.float32) for k, v in q.items()}
+
+
+def critic_feature_values(q: dict[str, jax.Array], names: tuple[str, ...]) -> jax.Array:
+    """The configured critic features of quantities ``q``, concatenated -> [B, Σk] (a wrong shape or a
+    quantity this paradigm lacks is a ConfigError naming the feature)."""
+    out = []
+    for name in names:
+        try:
+            v = jnp.asarray(PLUGIN_CRITIC_FEATURES[name](q), jnp.float32)
+        except KeyError as exc:
+            raise ConfigError(f"critic feature {name!r} read quantity {exc} which this trainer does not give "
+                              f"(it gives {sorted(q)}; 'waypoints' only under ppo-privileged)") from None
+        if v.ndim != 2 or v.shape[0] != q["obs"].shape[0]:
+            raise ConfigError(f"critic feature {name!r} returned {tuple(v.shape)} for {q['obs'].shape[0]} envs; "
+                              f"expected [B, k] (one row of k ≥ 1 values per env)")
+        out.append(v)
+    return jnp.concatenate(out, -1)
 
 
 def plugin_reward_terms(step: dict, plugin_rewards: tuple[tuple[str, float], ...]) -> dict[str, jax.Array]:
@@ -217,7 +284,8 @@ class Rollout(NamedTuple):
 
 @pytree_dataclass
 class PPOState:
-    """Loop carry of PPO: params {"policy", "value", "obs_norm"}; optax state; updates done."""
+    """Loop carry of PPO: params {"policy", "value", "obs_norm"} (+ "aux" with auxiliary modules); optax
+    state; updates done."""
 
     params: Any
     opt_state: Any
@@ -255,10 +323,13 @@ def export_policy_params(params: Any) -> dict:
     return {"net": params["policy"], "obs_norm": params["obs_norm"]}
 
 
-def make_learner(config: PPOConfig) -> PPOLearner:
-    """Build PPO's init / act / update for ``config`` (validated)."""
+def make_learner(config: PPOConfig, critic_feature_dim: int = 0) -> PPOLearner:
+    """Build PPO's init / act / update for ``config`` (validated); the critic reads 75 +
+    ``critic_extra_dim`` + ``critic_feature_dim`` values (the last: the plugin critic features)."""
     config.validate()
-    value_spec = dataclasses.replace(config.value, obs_dim=OBS_DIM + config.critic_extra_dim)
+    aux_terms = tuple(config.auxiliary)
+    auxiliary.check(aux_terms)
+    value_spec = dataclasses.replace(config.value, obs_dim=OBS_DIM + config.critic_extra_dim + critic_feature_dim)
     pi, vf = make_network(config.policy), make_network(value_spec)
     optimizer = make_optimizer(config.learning_rate, config.warmup_steps, config.total_updates,
                                config.min_lr_ratio, config.grad_clip)
@@ -266,7 +337,12 @@ def make_learner(config: PPOConfig) -> PPOLearner:
     def init(key: jax.Array) -> PPOState:
         k_pi, k_v = jax.random.split(key)
         params = {"policy": pi.init(k_pi), "value": vf.init(k_v), "obs_norm": normalizer_identity()}
-        trainable = {"policy": params["policy"], "value": params["value"]}
+        if aux_terms:  # only then, from a key of its own: the actor and critic init as without auxiliaries
+            k_aux = jax.random.fold_in(key, 1)
+            probe = jax.eval_shape(lambda p: pi.apply_aux(p, jnp.zeros((1, OBS_DIM)))[1], params["policy"])
+            dims = {"features": probe["features"].shape[-1], "core": probe["core"].shape[-1], "obs": OBS_DIM}
+            params["aux"] = auxiliary.init(aux_terms, k_aux, dims)
+        trainable = {k: params[k] for k in TRAINABLE if k in params}
         return PPOState(params=params, opt_state=optimizer.init(trainable), step=jnp.zeros((), jnp.int32))
 
     def value(params, critic_obs):
@@ -279,15 +355,26 @@ def make_learner(config: PPOConfig) -> PPOLearner:
         cmd = unit_to_command(jnp.clip(a, -1.0, 1.0))
         return cmd, a, gaussian_log_prob(mean, log_std, a), value(params, critic_obs)
 
-    def loss_fn(trainable, obs_norm, mb):
-        mean, log_std = pi.apply(trainable["policy"], normalize(obs_norm, mb["obs"]))
+    def loss_fn(trainable, obs_norm, mb, key):
+        obs = normalize(obs_norm, mb["obs"])
+        mean, log_std = pi.apply(trainable["policy"], obs)
         logp = gaussian_log_prob(mean, log_std, mb["action"])
         v = vf.apply(trainable["value"], mb["critic_obs"])
         ent = jnp.broadcast_to(gaussian_entropy(log_std), logp.shape)
-        return ppo_loss(logp, mb["log_prob"], mb["advantage"], v, mb["value"], mb["target"], ent,
-                        clip_eps=config.clip_eps, value_coef=config.value_coef,
-                        entropy_coef=config.entropy_coef,
-                        normalize_advantages=config.normalize_advantages, clip_value=config.clip_value)
+        loss, metrics = ppo_loss(logp, mb["log_prob"], mb["advantage"], v, mb["value"], mb["target"], ent,
+                                 clip_eps=config.clip_eps, value_coef=config.value_coef,
+                                 entropy_coef=config.entropy_coef,
+                                 normalize_advantages=config.normalize_advantages, clip_value=config.clip_value)
+        if not aux_terms:
+            return loss, metrics
+
+        def forward(x):  # the actor under its current params: its loss trains the encoder and the core
+            aux = pi.apply_aux(trainable["policy"], x)[1]
+            return {"features": aux["features"], "core": aux["core"]}
+
+        batch = {"obs": obs, "action": mb["action"], "advantage": mb["advantage"], "target": mb["target"]}
+        aux_loss, logs = auxiliary.total_loss(aux_terms, trainable["aux"], batch, forward, key)
+        return loss + aux_loss, {**metrics, **logs, "aux/total": aux_loss}
 
     def update(state: PPOState, rollout: Rollout, last_value: jax.Array, key: jax.Array):
         """GAE over the rollout, then update_epochs passes of num_minibatches clipped-PPO steps."""
@@ -299,9 +386,14 @@ def make_learner(config: PPOConfig) -> PPOLearner:
         n = rollout.reward.size
         flat = {k: v.reshape(n, *v.shape[2:]) for k, v in flat.items()}
         # 2. update_epochs passes of shuffled minibatches, one gradient step each
-        trainable = {"policy": state.params["policy"], "value": state.params["value"]}
+        trainable = {k: state.params[k] for k in TRAINABLE if k in state.params}
+        if aux_terms:  # per-row seeds: a minibatch step's auxiliary key is its first row's (the control's
+            key, k_aux = jax.random.split(key)  # key stream is untouched without auxiliaries)
+            flat["aux_seed"] = jax.random.randint(k_aux, (n,), 0, 2**31 - 1, jnp.int32)
         trainable, opt_state, metrics = minibatch_epochs(
-            lambda t, mb: loss_fn(t, state.params["obs_norm"], mb), optimizer, trainable, state.opt_state, flat,
+            lambda t, mb: loss_fn(t, state.params["obs_norm"], mb,
+                                  jax.random.PRNGKey(mb["aux_seed"][0]) if aux_terms else None),
+            optimizer, trainable, state.opt_state, flat,
             epochs=config.update_epochs, num_minibatches=config.num_minibatches, key=key)
         new = state.replace(params={**state.params, **trainable}, opt_state=opt_state,
                             step=state.step + config.update_epochs * config.num_minibatches)
@@ -389,7 +481,8 @@ def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None)
     them for the privileged env whose reset runs the planner) -> rollout ``lax.scan`` over
     ``unroll_length`` steps of act + vmapped ``env.step``, finished environments continuing with a
     pool episode -> :func:`PPOLearner.update`. Metrics per iteration: the learner's ("loss",
-    "policy_loss", ...), ``reward/<term>`` (mean scaled term per env step), ``reward/total``,
+    "policy_loss", ..., ``aux/<name>`` and ``aux/total`` with auxiliary modules), ``critic_dim`` (the
+    value network's input width), ``reward/<term>`` (mean scaled term per env step), ``reward/total``,
     ``episodes`` (finished in the rollout), ``success`` / ``collision`` (fractions of those).
     ``data`` is unused (online); ``env_config`` defaults to navlab's ``default_config()`` at the
     training density 0.04 (its density must be 0.04).
@@ -398,24 +491,33 @@ def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None)
     from navlab.sim.env import make_env
 
     config.validate()
+    config.check_plugins()
     env_config = env_config or default_env_config()
     if env_config.density != config.density:
         raise ConfigError(f"env density {env_config.density!r}: PPO trains at density {config.density} only")
     env = make_env(env_config, privileged=config.privileged)
     loop = config.loop.validate()
     n_grad = config.iterations * config.update_epochs * config.num_minibatches
-    learner = make_learner(dataclasses.replace(config, total_updates=max(n_grad, 1)))
     B, T = config.num_envs, config.unroll_length
     pool_size = config.reset_pool or (max(1, B // 16) if config.privileged else B)
     reset = jax.vmap(env.reset)
 
     def critic_input(s) -> tuple[jax.Array, jax.Array | None]:
-        """critic obs [B, 75 (+20)] and the body-frame waypoints [B, 10, 2] (privileged only)."""
-        if not config.privileged:
-            return s.obs, None
-        pts = jax.vmap(lambda st: env.privileged_observation(st, 2 * N_WAYPOINTS)["waypoints"])(s)
-        wps = pts[:, 2::2]  # [B, 10, 2], every second path cell, ≈ 0.4 m apart
-        return jnp.concatenate([s.obs, wps.reshape(B, -1) / WAYPOINT_SCALE_M], -1), wps
+        """critic obs [B, 75 (+20) (+ plugin features)] and the body-frame waypoints [B, 10, 2] (privileged)."""
+        parts, wps = [s.obs], None
+        if config.privileged:
+            pts = jax.vmap(lambda st: env.privileged_observation(st, 2 * N_WAYPOINTS)["waypoints"])(s)
+            wps = pts[:, 2::2]  # [B, 10, 2], every second path cell, ≈ 0.4 m apart
+            parts.append(wps.reshape(s.obs.shape[0], -1) / WAYPOINT_SCALE_M)
+        if config.critic_features:  # the critic's own inputs: the actor never reads them
+            parts.append(critic_feature_values(critic_quantities(env, s, wps), config.critic_features))
+        return (parts[0] if len(parts) == 1 else jnp.concatenate(parts, -1)), wps
+
+    feature_dim = 0
+    if config.critic_features:  # their width, from one abstract step (no compute)
+        probe = jax.eval_shape(lambda k: critic_input(reset(jax.random.split(k, 2)))[0], jax.random.PRNGKey(0))
+        feature_dim = probe.shape[-1] - OBS_DIM - config.critic_extra_dim
+    learner = make_learner(dataclasses.replace(config, total_updates=max(n_grad, 1)), feature_dim)
 
     def init(key: jax.Array) -> PPOTrainState:
         k_learner, k_env = jax.random.split(key)
@@ -463,7 +565,7 @@ def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None)
         finished = jnp.sum(outcome != RUNNING)
         per = jnp.maximum(finished, 1)
         metrics = {**metrics, **{k: jnp.mean(v) for k, v in info.items()},
-                   "episodes": finished.astype(jnp.float32),
+                   "episodes": finished.astype(jnp.float32), "critic_dim": jnp.float32(rollout.critic_obs.shape[-1]),
                    "success": jnp.sum(outcome == SUCCESS) / per, "collision": jnp.sum(outcome == COLLISION) / per}
         return PPOTrainState(learner=new_learner, env=env_state, iteration=ts.iteration + 1), metrics
 
