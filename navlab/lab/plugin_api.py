@@ -8,7 +8,7 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from navlab.sim.step_quantities import STEP_QUANTITIES
+from navlab.sim.step_quantities import CRITIC_QUANTITIES, STEP_QUANTITIES
 
 HERE = Path(__file__).parent
 EXAMPLES = HERE / "examples" / "plugins"
@@ -16,9 +16,10 @@ EXAMPLES = HERE / "examples" / "plugins"
 
 def document() -> str:
     """The plugin API as Markdown, with every shipped example file."""
-    rows = (f"| `{k}` | {v.split('] ', 1)[0]}] | {v.split('] ', 1)[1]} |" for k, v in STEP_QUANTITIES.items())
-    table = "\n".join(rows)
-    text = (HERE / "plugin_api.md").read_text(encoding="utf-8").replace("STEP_QUANTITIES_TABLE", table)
+    text = (HERE / "plugin_api.md").read_text(encoding="utf-8")
+    for name, quantities in (("STEP_QUANTITIES_TABLE", STEP_QUANTITIES), ("CRITIC_QUANTITIES_TABLE", CRITIC_QUANTITIES)):
+        rows = (f"| `{k}` | {v.split('] ', 1)[0]}] | {v.split('] ', 1)[1]} |" for k, v in quantities.items())
+        text = text.replace(name, "\n".join(rows))
     for path in sorted(EXAMPLES.glob("*.py")):
         text += f"\n### {path.name}\n\n```python\n{path.read_text(encoding='utf-8').rstrip()}\n```\n"
     return text
