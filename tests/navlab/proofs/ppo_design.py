@@ -8,7 +8,7 @@ from pathlib import Path
 
 from navlab.lab.jobs import JobQueue
 from navlab.sim.checkpoints import read_checkpoint_meta
-from tests.navlab.proofs.support import Design
+from tests.navlab.proofs.support import Design, Outcome, build_and_run
 
 # ppo-privileged@tiny trains 50k env steps; the proofs take two iterations of its 32 envs × 25 steps
 TINY_STEPS = {"trainer.total_steps": 2 * 32 * 25}
@@ -35,3 +35,13 @@ def assert_ran_with_provenance(outcome) -> None:
     assert seed.provenance.job_id == evaluate["id"]  # the card's own evaluation wrote them
     assert seed.provenance.checkpoint_hash and seed.provenance.eval_config_hash
     assert outcome.composite is not None
+
+
+async def run_pair(lab: Path, design: Design) -> tuple[Outcome, Outcome]:
+    """The design (card b1), then its matched control (card b2) in the same lab, one episode per density;
+    both ran every job and have seed-0 results with their own provenance."""
+    outcomes = (await build_and_run(lab, design, episodes=1),
+                await build_and_run(lab, control("ppo-privileged-b2"), episodes=1))
+    for outcome in outcomes:
+        assert_ran_with_provenance(outcome)
+    return outcomes

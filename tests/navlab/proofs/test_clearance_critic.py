@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.navlab.proofs.ppo_design import TINY_STEPS, assert_ran_with_provenance, control, leaf_shapes
-from tests.navlab.proofs.support import Design, build_and_run, example
+from tests.navlab.proofs.ppo_design import TINY_STEPS, leaf_shapes, run_pair
+from tests.navlab.proofs.support import Design, example
 
 pytestmark = [pytest.mark.anyio, pytest.mark.slow]
 
@@ -29,10 +29,7 @@ def first_value_layer(shapes: dict[str, tuple]) -> tuple:
 
 async def test_clearance_critic_design_and_its_matched_control(tmp_path):
     lab = tmp_path / "lab"
-    design = await build_and_run(lab, DESIGN, episodes=1)
-    matched = await build_and_run(lab, control("ppo-privileged-b2"), episodes=1)
-    for outcome in (design, matched):
-        assert_ran_with_provenance(outcome)
+    design, matched = await run_pair(lab, DESIGN)
     # the design ran: its critic read 75 observation + 20 waypoint + 3 clearance values; the control's 95
     assert first_value_layer(leaf_shapes(lab, design))[0] == 98
     assert first_value_layer(leaf_shapes(lab, matched))[0] == 95

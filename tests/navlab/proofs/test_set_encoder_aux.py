@@ -8,8 +8,8 @@ from __future__ import annotations
 
 import pytest
 
-from tests.navlab.proofs.ppo_design import TINY_STEPS, assert_ran_with_provenance, control, leaf_shapes
-from tests.navlab.proofs.support import Design, build_and_run, example
+from tests.navlab.proofs.ppo_design import TINY_STEPS, leaf_shapes, run_pair
+from tests.navlab.proofs.support import Design, example
 
 pytestmark = [pytest.mark.anyio, pytest.mark.slow]
 
@@ -25,10 +25,7 @@ AUX = "['state'].learner.params['aux']['set-encoder']"
 
 async def test_set_encoder_aux_design_and_its_matched_control(tmp_path):
     lab = tmp_path / "lab"
-    design = await build_and_run(lab, DESIGN, episodes=1)
-    matched = await build_and_run(lab, control("ppo-privileged-b2"), episodes=1)
-    for outcome in (design, matched):
-        assert_ran_with_provenance(outcome)
+    design, matched = await run_pair(lab, DESIGN)
     state, plain = leaf_shapes(lab, design), leaf_shapes(lab, matched)
     # the design ran: the set encoder (width 32, from the card's params) and the probe from the core (128)
     assert state[f"{AUX}['phi1']['w']"] == (3, 32) and state[f"{AUX}['probe']['w']"] == (128, 32)
