@@ -9,7 +9,7 @@ from __future__ import annotations
 from pathlib import Path
 
 from navlab.sim.expert_quantities import EXPERT_QUANTITIES
-from navlab.sim.step_quantities import STEP_QUANTITIES
+from navlab.sim.step_quantities import CRITIC_QUANTITIES, STEP_QUANTITIES
 
 HERE = Path(__file__).parent
 EXAMPLES = HERE / "examples" / "plugins"
@@ -17,8 +17,10 @@ EXAMPLES = HERE / "examples" / "plugins"
 
 def document() -> str:
     """The plugin API as Markdown, with every shipped example file."""
-    text = (HERE / "plugin_api.md").read_text(encoding="utf-8").replace("STEP_QUANTITIES_TABLE", _table(STEP_QUANTITIES))
-    text = text.replace("EXPERT_QUANTITIES_TABLE", _table(EXPERT_QUANTITIES))
+    text = (HERE / "plugin_api.md").read_text(encoding="utf-8")
+    for name, quantities in (("STEP_QUANTITIES_TABLE", STEP_QUANTITIES), ("CRITIC_QUANTITIES_TABLE", CRITIC_QUANTITIES),
+                             ("EXPERT_QUANTITIES_TABLE", EXPERT_QUANTITIES)):
+        text = text.replace(name, _table(quantities))
     for path in sorted(EXAMPLES.glob("*.py")):
         text += f"\n### {path.name}\n\n```python\n{path.read_text(encoding='utf-8').rstrip()}\n```\n"
     return text

@@ -1,13 +1,14 @@
-"""Shape check of a workspace's plugins (encoders, heads, reward terms, filters, expert layers, data
-transforms), by running them, inside the jail.
+"""Shape check of a workspace's plugins (encoders, heads, reward terms, critic features, auxiliary
+modules, filters, expert layers, data transforms), by running them, inside the jail.
 
 `problems(workspace, lab)` starts ``python -m navlab.lab.plugin_check <workspace>`` jailed (like the
 import check, navlab.lab.processes.run_python_check): the child loads the plugins, runs each encoder
 on an abstract 75-value observation (``jax.eval_shape``) and on a concrete one (for NaN), and each
 reward term on abstract then concrete step quantities, each expert layer the card's dataset names (with
 its params) on abstract then concrete expert quantities of one env, and each data transform it names
-on a small synthetic dataset, and each filter (its factory's defaults) on one observation and command;
-it fails with one line naming the plugin,
+on a small synthetic dataset, each filter (its factory's defaults) on one observation and command,
+each critic feature on abstract then concrete critic quantities, each auxiliary module's init and loss
+(and its gradient) on a small batch; it fails with one line naming the plugin,
 what it returned and what was expected. The calling (server) process never imports plugin code or JAX.
 """
 
@@ -17,9 +18,10 @@ import sys
 from pathlib import Path
 
 BATCH = 4
+TREES = 8  # M of the critic quantities' [B, M, ...] in the check
 #: Kinds whose plugins this check runs (the others are only named by the envelope).
-CHECKED_KINDS = ("encoder", "reward_term", "action_head", "tracker_head", "filter", "expert_layer",
-                 "data_transform")
+CHECKED_KINDS = ("encoder", "reward_term", "action_head", "tracker_head", "critic_feature", "auxiliary", "filter",
+                 "expert_layer", "data_transform")
 
 
 def problems(workspace: Path, lab: Path) -> list[str]:
@@ -41,8 +43,10 @@ def problems(workspace: Path, lab: Path) -> list[str]:
     return [problem] if problem else []
 
 
-def check_loaded() -> list[str]:
-    """Check every plugin encoder, head and reward term registered in this process (run in the jail)."""
+def check_loaded(exp=None) -> list[str]:
+    """Check every plugin network part, reward term, critic feature, auxiliary module and filter registered
+    in this process (run in the jail); `exp` (the workspace's configuration) gives the params of those it
+    names."""
     import jax
     import jax.numpy as jnp
     import numpy as np
@@ -51,8 +55,9 @@ def check_loaded() -> list[str]:
     from navlab.sim.step_quantities import STEP_QUANTITIES
     from navlab.sim.train import ppo
 
-    trainers.install_plugins()
-    found = _check_networks()
+    found: list[str] = []
+    trainers.install_plugins(exp, problems=found)  # every plugin, with the params the config gives
+    found += _check_networks()
     shapes = {k: (BATCH, int(v[4:v.index("]")])) if v.startswith("[B, ") else (BATCH,)
               for k, v in STEP_QUANTITIES.items()}
     abstract = {k: jax.ShapeDtypeStruct(s, jnp.float32) for k, s in shapes.items()}
@@ -69,6 +74,8 @@ def check_loaded() -> list[str]:
                              "expected finite values")
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
+    found += _critic_features()
+    found += _auxiliaries()
     found += check_filters()
     return found
 
@@ -193,15 +200,87 @@ def _check_networks() -> list[str]:
     return found
 
 
+def _quantity_shape(doc: str) -> tuple[int, ...]:
+    """'[B, M, 2] ...' -> (BATCH, TREES, 2)."""
+    dims = doc[1:doc.index("]")].split(", ")
+    return tuple({"B": BATCH, "M": TREES}.get(d, None) or int(d) for d in dims)
+
+
+def _critic_features() -> list[str]:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.sim.step_quantities import CRITIC_QUANTITIES
+    from navlab.sim.train import ppo
+
+    shapes = {k: _quantity_shape(v) for k, v in CRITIC_QUANTITIES.items()}
+    abstract = {k: jax.ShapeDtypeStruct(s, jnp.float32) for k, s in shapes.items()}
+    concrete = {k: jnp.full(s, 0.5, jnp.float32) for k, s in shapes.items()}
+    found = []
+    for name, feature in sorted(ppo.PLUGIN_CRITIC_FEATURES.items()):
+        what = f"critic feature plugin {name!r}"
+        try:
+            out = jax.eval_shape(feature, abstract)
+            shape = getattr(out, "shape", None)
+            if shape is None or len(shape) != 2 or shape[0] != BATCH or shape[1] < 1:
+                found.append(f"{what} returned {shape if shape is not None else type(out).__name__} for {BATCH} "
+                             f"envs; expected [B, k] = ({BATCH}, k ≥ 1), e.g. x[:, None] for one value per env")
+            elif not np.all(np.isfinite(np.asarray(feature(concrete)))):
+                found.append(f"{what} returned NaN/inf when every critic quantity is 0.5; expected finite values")
+        except Exception as exc:
+            found.append(f"{what} raised on the critic quantities of {BATCH} envs: {type(exc).__name__}: {exc}")
+    return found
+
+
+def _auxiliaries() -> list[str]:
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from navlab.sim import auxiliary, nets
+
+    core = 128
+    w = jax.random.normal(jax.random.PRNGKey(1), (nets.OBS_DIM, core)) / jnp.sqrt(nets.OBS_DIM)
+
+    def forward(obs):  # stands in for the policy network: the shapes its apply_aux gives
+        return {"features": obs, "core": jnp.tanh(obs @ w)}
+
+    obs = jnp.asarray(np.random.default_rng(0).uniform(0.0, 1.0, (BATCH, nets.OBS_DIM)), jnp.float32)
+    batch = {"obs": obs, "action": jnp.zeros((BATCH, 3)), "advantage": jnp.zeros((BATCH,)),
+             "target": jnp.zeros((BATCH,))}
+    dims = {"features": nets.OBS_DIM, "core": core, "obs": nets.OBS_DIM}
+    found = []
+    for name, (init, loss) in sorted(auxiliary.PLUGIN_AUXILIARY.items()):
+        what = f"auxiliary plugin {name!r}"
+        try:
+            params = init(jax.random.PRNGKey(0), dict(dims))
+            out = jax.eval_shape(lambda p: loss(p, batch, forward, jax.random.PRNGKey(2)), params)
+            if getattr(out, "shape", None) != ():
+                found.append(f"{what}'s loss returned {getattr(out, 'shape', type(out).__name__)} on a batch of "
+                             f"{BATCH}; expected one scalar, shape ()")
+                continue
+            value, grads = jax.value_and_grad(lambda p: loss(p, batch, forward, jax.random.PRNGKey(2)))(params)
+            if not (np.isfinite(float(value)) and all(np.all(np.isfinite(np.asarray(g)))
+                                                      for g in jax.tree_util.tree_leaves(grads))):
+                found.append(f"{what}'s loss or its gradient is NaN/inf on a batch of {BATCH} observations in "
+                             "[0, 1]; expected finite values")
+        except Exception as exc:
+            found.append(f"{what} raised on a batch of {BATCH} (dims {dims}): {type(exc).__name__}: {exc}")
+    return found
+
+
 if __name__ == "__main__":
     from navlab.lab import components
     from navlab.lab.workspace import CONFIG, load_config_text
 
     workspace = Path(sys.argv[1])
     components.load_plugins(workspace, "check")
-    found = check_loaded()
-    if (workspace / CONFIG).is_file():
-        found += check_demonstrations(load_config_text((workspace / CONFIG).read_text(encoding="utf-8"), CONFIG))
+    config = load_config_text((workspace / CONFIG).read_text(encoding="utf-8"), CONFIG) \
+        if (workspace / CONFIG).is_file() else None
+    found = check_loaded(config)
+    if config is not None:
+        found += check_demonstrations(config)
     if found:
         sys.stderr.write("; ".join(found) + "\n")
         sys.exit(1)
