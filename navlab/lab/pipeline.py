@@ -53,7 +53,7 @@ def train(ctx) -> dict:
     from navlab.lab import components
     from navlab.sim.checkpoints import save_checkpoint
     from navlab.sim.datasets import load_dataset
-    from navlab.sim.train.common import fit
+    from navlab.sim.train.common import aux_logs, fit
 
     exp = ExperimentConfig.model_validate(ctx.spec["config"])
     seed = int(ctx.spec["seed"])
@@ -79,7 +79,7 @@ def train(ctx) -> dict:
     result = fit(trainer, jax.random.PRNGKey(seed), progress=progress, checkpoint_dir=ctx.run_dir / "state")
     path = ctx.run_dir / "policy.npz"
     metrics = {"steps": result.steps, "best_step": result.best_step, "best_val_loss": result.best_val_loss,
-               "stop_reason": result.stop_reason, "wall_s": result.wall_s}
+               "stop_reason": result.stop_reason, "wall_s": result.wall_s, **aux_logs(result)}
     digest = save_checkpoint(path, result.params, kind=exp.paradigm, network=policy_spec(exp, cfg), config=cfg,
                              metrics=metrics)
     ctx.artefact(path, "policy")

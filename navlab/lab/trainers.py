@@ -45,8 +45,9 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
     fields = {f.name for f in dataclasses.fields(cfg)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
+        not_keys = {'loop', 'network', 'networks', 'policy', 'value', 'rewards', 'auxiliary'}
         raise PipelineError(f"trainer keys {unknown} are not fields of the {paradigm} trainer; valid: "
-                            f"{sorted(fields - {'loop', 'network', 'networks', 'policy', 'value', 'rewards'}) + extra_valid}")
+                            f"{sorted(fields - not_keys) + extra_valid}")
     for key, value in overrides.items():
         current = getattr(cfg, key)
         changes[key] = tuple(value) if isinstance(current, tuple) else type(current)(value) \
@@ -54,12 +55,14 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
     return dataclasses.replace(cfg, **changes)
 
 
-def install_plugins() -> None:
+def install_plugins(exp: ExperimentConfig | None = None) -> None:
     """Hand the plugin encoders and reward terms registered in this (job) process to navlab.sim, which
     never imports the lab: an encoder's factory returns its (init, apply) pair, a reward term is its
-    own function. Call after `components.load_plugins`; built-ins are skipped."""
+    own function. An auxiliary module's factory takes the card's `params` for it, so those are
+    installed from `exp.network.auxiliary` (the ones registered here; an evaluation, which loads no
+    plugins, needs none). Call after `components.load_plugins`; built-ins are skipped."""
     from navlab.lab import components
-    from navlab.sim import nets
+    from navlab.sim import auxiliary, nets
     from navlab.sim.train import ppo
 
     for info in components.listing("encoder"):
@@ -72,6 +75,25 @@ def install_plugins() -> None:
     for info in components.listing("reward_term"):
         if info.source != "navlab":
             ppo.PLUGIN_REWARD_TERMS[info.name] = components.get("reward_term", info.name).factory
+    for spec in exp.network.auxiliary if exp is not None else []:
+        if components.known("auxiliary", spec.name):
+            auxiliary.PLUGIN_AUXILIARY[spec.name] = auxiliary_pair(spec.name, spec.params)
+
+
+def auxiliary_pair(name: str, params: dict[str, float]):
+    """The (init, loss) pair of registered auxiliary module `name`, built by its factory with `params`."""
+    from navlab.lab import components
+
+    component = components.get("auxiliary", name)
+    try:
+        pair = component.factory(**params)
+    except TypeError as exc:
+        raise PipelineError(f"auxiliary plugin {name!r} ({component.source}): its factory refused params "
+                            f"{params}: {exc}; its params are {component.params or 'none'}") from None
+    if not (isinstance(pair, tuple) and len(pair) == 2 and all(callable(f) for f in pair)):
+        raise PipelineError(f"auxiliary plugin {name!r} ({component.source}): its registered factory must "
+                            f"return (init, loss), got {type(pair).__name__}; see navlab://plugin-api")
+    return pair
 
 
 def online_trainer_config(exp: ExperimentConfig):
@@ -98,7 +120,7 @@ def online_trainer_config(exp: ExperimentConfig):
 def trainer_config(exp: ExperimentConfig):
     """The paradigm's default config with the workspace's overrides applied (unknown keys refused).
     Plugins loaded in this process are installed into navlab.sim first."""
-    install_plugins()
+    install_plugins(exp)
     if exp.paradigm in ONLINE:
         return online_trainer_config(exp)
     if exp.paradigm == "dagger":
@@ -132,6 +154,16 @@ def _supervised_config(exp: ExperimentConfig, cfg, overrides: dict[str, Any], ex
                                                  encoder=exp.network.encoder, history=exp.network.history,
                                                  head=cfg.network.head if exp.paradigm == "pil-trajectory"
                                                  else exp.network.head)
+    if hasattr(cfg, "auxiliary"):
+        from navlab.sim.auxiliary import AuxTerm
+
+        changes["auxiliary"] = tuple(AuxTerm(a.name, float(a.weight)) for a in exp.network.auxiliary)
+    elif exp.network.auxiliary:
+        raise PipelineError(f"network.auxiliary {[a.name for a in exp.network.auxiliary]}: the {exp.paradigm} trainer "
+                            "takes no auxiliary losses (PIL control, PIL trajectory and DAgger's student do); remove "
+                            "them or change the paradigm")
+    if exp.paradigm == "iql":  # the card's encoder is the actor's (critics keep theirs: navlab.sim.train.iql)
+        cfg = trainer_module("iql").with_actor_encoder(cfg, exp.network.encoder)
     return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS) + extra_valid)
 
 

@@ -46,6 +46,15 @@ def check(terms: tuple[AuxTerm, ...]) -> None:
         raise ConfigError(f"auxiliary weights must be finite and ≥ 0; got {[(t.name, t.weight) for t in bad]}")
 
 
+def network_dims(network: Any) -> dict[str, int]:
+    """The ``dims`` an auxiliary ``init`` receives for a policy network (a ``nets.Network``): the widths
+    of ``forward``'s outputs and of the observation, found on abstract inputs (no compute)."""
+    obs_dim = network.spec.obs_dim
+    params = jax.eval_shape(network.init, jax.ShapeDtypeStruct((2,), jnp.uint32))
+    _, aux = jax.eval_shape(network.apply_aux, params, jax.ShapeDtypeStruct((2, obs_dim), jnp.float32))
+    return {"features": int(aux["features"].shape[-1]), "core": int(aux["core"].shape[-1]), "obs": int(obs_dim)}
+
+
 def init(terms: tuple[AuxTerm, ...], key: jax.Array, dims: dict[str, int]) -> dict[str, Any]:
     """{name: aux_params} for the configured modules."""
     keys = jax.random.split(key, max(len(terms), 1))

@@ -15,6 +15,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from navlab.sim.auxiliary import AuxTerm
 from navlab.sim.losses import categorical_bc_loss
 from navlab.sim.nets import NetworkSpec, categorical_to_command, clip_command, make_network, normalize
 from navlab.sim.train.common import LoopConfig, Trainer, make_pure_train
@@ -40,6 +41,7 @@ class BCConfig:
     eval_batch: int = 8_192
     normalize_obs: bool = True
     categorical_mode: str = "mean"
+    auxiliary: tuple[AuxTerm, ...] = ()  # plugin auxiliary losses (navlab.sim.auxiliary), trained beside the policy
 
 
 def default_config() -> BCConfig:

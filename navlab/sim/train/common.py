@@ -227,6 +227,31 @@ def check_batch(batch_size: int, n_rows: int, what: str = "training split") -> N
                           f"{n_rows} rows); lower batch_size or supply more data")
 
 
+def train_eval_split(arrays: dict[str, jax.Array], config: Any) -> tuple[dict, dict | None]:
+    """(train, held-out) rows of an offline trainer: :func:`split_dataset` by ``config.val_fraction``,
+    the batch size checked against the training split, the held-out part cut to ``config.eval_max_rows``."""
+    train_data, val_data = split_dataset(arrays, config.val_fraction)
+    check_batch(config.batch_size, train_data["obs"].shape[0])
+    if val_data is not None:
+        val_data = {k: v[: config.eval_max_rows] for k, v in val_data.items()}
+    return train_data, val_data
+
+
+def make_evaluate(row_loss: Callable[[Any, dict], jax.Array], val_data: dict | None,
+                  eval_batch: int) -> Callable[[Any, dict], dict] | None:
+    """The jitted held-out evaluation ``evaluate(state, eval_data) -> {"val_loss": []}`` of a trainer:
+    the mean of ``row_loss(state, rows) -> [b]`` over the held-out rows, ``eval_batch`` at a time
+    (None without a held-out split, so :func:`fit` does not stop early)."""
+    if val_data is None:
+        return None
+
+    @jax.jit
+    def evaluate(state, vd):
+        return {"val_loss": batched_mean(lambda rows: row_loss(state, rows), vd, eval_batch)}
+
+    return evaluate
+
+
 # --------------------------------------------------------------------------- trainer record & progress
 
 INIT_FOLD = 0x7FFFFFFF  # the state is initialised from fold_in(key, INIT_FOLD); chunk c uses fold_in(key, c)
@@ -411,8 +436,11 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
                 bad += 1
         else:
             best_state, best_step = state, step
-        loss = float(np.mean(np.asarray(metrics["loss"])))
-        entry = {"step": step, "loss": loss, "val_loss": val}
+        means = {k: float(np.mean(np.asarray(v))) for k, v in metrics.items()}
+        loss = means["loss"]
+        # auxiliary losses stay in the run's history (and so in the train job's result): a design reads them
+        entry = {"step": step, "loss": loss, "val_loss": val,
+                 **{k: v for k, v in means.items() if k.startswith("aux/")}}
         history.append(entry)
         steps_per_s = float(np.median(rate_hist)) if rate_hist else 0.0
         remaining = (loop.n_chunks - chunk - 1) * loop.steps_per_chunk
@@ -421,7 +449,7 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
             val_loss=val, best_val_loss=best_val, samples_per_s=steps_per_s * trainer.samples_per_step,
             elapsed_s=time.perf_counter() - t0,
             eta_s=remaining / steps_per_s if steps_per_s else float("nan"),
-            metrics={k: float(np.mean(np.asarray(v))) for k, v in metrics.items()})
+            metrics=means)
         cancelled = bool(progress(report)) if progress is not None else False
         early = trainer.evaluate is not None and bad >= loop.patience
         done = chunk + 1 == loop.n_chunks
@@ -440,6 +468,11 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
                        stop_reason=stop_reason, steps=steps_done, best_step=best_step,
                        best_val_loss=best_val, history=history, wall_s=time.perf_counter() - t0,
                        checkpoint=str(ckpt_path) if ckpt_path else None)
+
+
+def aux_logs(result: TrainResult) -> dict[str, float]:
+    """The auxiliary losses ``aux/<name>`` of a run's last chunk ({} without auxiliary modules)."""
+    return {k: v for k, v in (result.history[-1] if result.history else {}).items() if k.startswith("aux/")}
 
 
 PREGATHER_BYTES = 1 << 29  # pre-gather a whole chunk's minibatches when they fit in 512 MiB

@@ -150,10 +150,11 @@ def run_dagger(config: DAggerConfig, initial_data: Mapping, key: jax.Array, prog
 
     initial_data: {"obs" [N, 75], "action" [N, 3]} expert demonstrations; key: the run's PRNG key
     (round r uses ``fold_in(key, r + 1)``); progress(record) is called after the initial fit and
-    every round with {"round", "beta", "rows_added", "rows_total", "rollout_success", "val_loss"}.
+    every round with {"round", "beta", "rows_added", "rows_total", "rollout_success", "val_loss"} and the
+    student's auxiliary losses ``aux/<name>`` (of the fit's last chunk) when ``config.bc.auxiliary`` has any.
     """
     from navlab.sim.env import SUCCESS, make_env
-    from navlab.sim.train.common import fit
+    from navlab.sim.train.common import aux_logs, fit
 
     config.validate()
     env = make_env(env_config, privileged=True)
@@ -162,7 +163,8 @@ def run_dagger(config: DAggerConfig, initial_data: Mapping, key: jax.Array, prog
     res = fit(trainer, jax.random.fold_in(key, 0))
     params, initial_params = res.params, res.params
     records = [{"round": -1, "beta": None, "rows_added": int(data["obs"].shape[0]),
-                "rows_total": int(data["obs"].shape[0]), "rollout_success": None, "val_loss": res.best_val_loss}]
+                "rows_total": int(data["obs"].shape[0]), "rollout_success": None, "val_loss": res.best_val_loss,
+                **aux_logs(res)}]
     if progress is not None:
         progress(records[-1])
     collect = make_collector(env, trainer.policy_fn, max_steps, config.episodes_per_round)
@@ -177,15 +179,15 @@ def run_dagger(config: DAggerConfig, initial_data: Mapping, key: jax.Array, prog
         data = aggregate(data, new)
         # 4. retrain (warm start: the last student's network and normaliser)
         trainer = bc.make_trainer(config.bc, data)
-        if config.warm_start:
-            prev, fresh_init = params, trainer.init
+        if config.warm_start:  # the whole trained params: network, normaliser and auxiliary modules
+            prev, fresh_init = res.state.params, trainer.init
             trainer = trainer._replace(init=lambda k, fi=fresh_init, p=prev: fi(k).replace(params=p))
         res = fit(trainer, k_fit)
         params = res.params
         records.append({"round": r, "beta": beta, "rows_added": int(new["obs"].shape[0]),
                         "rows_total": int(data["obs"].shape[0]),
                         "rollout_success": float(np.mean(np.asarray(outcome) == SUCCESS)),
-                        "val_loss": res.best_val_loss})
+                        "val_loss": res.best_val_loss, **aux_logs(res)})
         if progress is not None:
             progress(records[-1])
     return DAggerResult(params=params, data=data, rounds=records, trainer=trainer, initial_params=initial_params)

@@ -10,7 +10,11 @@ Per update, on one minibatch (the order of the reference implementation):
 Networks: critics 2 × MLP (256, 256, 256), value MLP (256, 256, 256), actor MLP (256, 256) with a
 Gaussian head (tanh mean in the unit command box, state-independent log-std); ReLU; Adam lr 3e-4
 with 1000 warmup steps and cosine decay; batch 256. ``encoder="attention"`` in the three specs gives
-each network the LiDAR-attention extractor (same architecture, separate parameters).
+each network the LiDAR-attention extractor (same architecture, separate parameters). A card's
+``network.encoder`` (built-in or plugin, ``nets.PLUGIN_ENCODERS``) is the actor's alone: the critics
+and the value keep the paper's MLP on the observation, so an encoder design changes what the policy
+perceives and nothing of how its advantages are estimated; the actor's encoder params sit in its
+network params, which the policy checkpoint saves (:func:`with_actor_encoder`).
 
 Reward: ``data["reward"]`` [N] if present, else computed from ``goal_dist``, ``next_goal_dist``,
 ``waypoint_dist`` [N] (metres) as sparse 10·1(d' ≤ 0.51) + dense 0.5 (d − d') + path 5 exp(−d_wp).
@@ -29,9 +33,8 @@ from navlab.sim.losses import (awr_actor_loss, awr_weights, double_q_loss, expec
                            iql_reward_terms, soft_update, td_target)
 from navlab.sim.nets import (GOAL_DIST_SCALE_M, OBS_DIM, NetworkSpec, clip_command, command_to_unit, gaussian_log_prob,
                          make_network, normalize, normalizer_fit, normalizer_identity, unit_to_command)
-from navlab.sim.train.common import (LoopConfig, Trainer, batched_mean, check_batch, make_optimizer,
-                                 make_pure_train, pytree_dataclass, scan_updates, split_dataset,
-                                 to_device, validate_dataset)
+from navlab.sim.train.common import (LoopConfig, Trainer, make_evaluate, make_optimizer, make_pure_train,
+                                     pytree_dataclass, scan_updates, to_device, train_eval_split, validate_dataset)
 from navlab.sim.errors import ConfigError, DatasetError
 
 KIND = "iql"
@@ -104,6 +107,13 @@ def default_config() -> IQLConfig:
     return IQLConfig()
 
 
+def with_actor_encoder(config: IQLConfig, encoder: str) -> IQLConfig:
+    """``config`` whose actor reads observations through ``encoder``; critics and value keep theirs."""
+    nets = config.networks
+    return dataclasses.replace(config, networks=dataclasses.replace(
+        nets, actor=dataclasses.replace(nets.actor, encoder=encoder)))
+
+
 @pytree_dataclass
 class IQLState:
     """Loop carry of IQL.
@@ -171,10 +181,7 @@ def make_trainer(config: IQLConfig, data) -> Trainer:
     validate_dataset(data, required, name="IQL dataset")
     arrays = to_device(data, ["obs", "action", "next_obs", "done"])
     arrays["reward"] = compute_reward(data, config)
-    train_data, val_data = split_dataset(arrays, config.val_fraction)
-    check_batch(config.batch_size, train_data["obs"].shape[0])
-    if val_data is not None:
-        val_data = {k: v[: config.eval_max_rows] for k, v in val_data.items()}
+    train_data, val_data = train_eval_split(arrays, config)
     nets = config.networks
     actor, critic, value = make_network(nets.actor), make_network(nets.critic), make_network(nets.value)
     opt_args = (config.learning_rate, config.warmup_steps, config.loop.total_steps,
@@ -258,16 +265,9 @@ def make_trainer(config: IQLConfig, data) -> Trainer:
     def train_chunk(state, key, d):
         return scan_updates(update, state, d, key, steps, config.batch_size, config.loop.scan_unroll)
 
-    evaluate = None
-    if val_data is not None:
-        @jax.jit
-        def evaluate(state, vd):
-            # held-out TD error of the critics (mean of both), the criterion for early stopping
-            def rows(b):
-                _, td = losses(state, b)
-                return jnp.mean(jnp.square(td), axis=0)
-
-            return {"val_loss": batched_mean(rows, vd, config.eval_batch)}
+    # held-out TD error of the critics (mean of both), the criterion for early stopping
+    evaluate = make_evaluate(lambda state, rows: jnp.mean(jnp.square(losses(state, rows)[1]), axis=0),
+                             val_data, config.eval_batch)
 
     spec = {"actor": nets.actor, "critic": nets.critic, "value": nets.value}
     return Trainer(kind=KIND, config=config, network=spec, loop=config.loop,

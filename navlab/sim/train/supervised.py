@@ -1,7 +1,8 @@
 """Supervised (imitation) training shared by PIL control (``bc``) and PIL trajectory.
 
-One network, one optimiser, a per-row loss; the state is a :class:`TrainingState` whose
-``params`` bundle the network and the observation normaliser, so a policy_fn needs nothing else.
+One network, one optimiser, a per-row loss (plus the card's auxiliary losses); the state is a
+:class:`TrainingState` whose ``params`` bundle the network, the observation normaliser and the
+auxiliary modules' params; the policy params are the first two, so a policy_fn needs nothing else.
 """
 
 from __future__ import annotations
@@ -11,10 +12,14 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
-from navlab.sim.nets import OBS_DIM, NetworkSpec, make_network, normalize, normalizer_fit, normalizer_identity
-from navlab.sim.train.common import (LoopConfig, Trainer, TrainingState, batched_mean, check_batch,
-                                 make_optimizer, scan_updates, split_dataset, to_device, validate_dataset)
+from navlab.sim import auxiliary
 from navlab.sim.errors import ConfigError
+from navlab.sim.nets import OBS_DIM, NetworkSpec, make_network, normalize, normalizer_fit, normalizer_identity
+from navlab.sim.train.common import (LoopConfig, Trainer, TrainingState, make_evaluate, make_optimizer,
+                                     scan_updates, to_device, train_eval_split, validate_dataset)
+
+
+AUX_FOLD = 0x41555820  # "AUX ": auxiliary losses' randomness, apart from the minibatch draws
 
 
 def check_common(config: Any) -> None:
@@ -33,59 +38,76 @@ def make_supervised_trainer(kind: str, config: Any, data: Any, *, target_key: st
                             policy_fn: Callable[[Any, jax.Array], jax.Array]) -> Trainer:
     """Build a :class:`Trainer` that regresses ``data[target_key]`` from ``data["obs"]``.
 
-    row_loss(prediction [b, ...], target [b, ...]) -> [b]; the training loss is its batch mean.
+    row_loss(prediction [b, ...], target [b, ...]) -> [b]; the training loss is its batch mean plus
+    the weighted losses of ``config.auxiliary`` (:mod:`navlab.sim.auxiliary`), each logged as
+    ``aux/<name>``. Auxiliary params live in the state's ``params["aux"]`` and are trained with the
+    network's by the same optimiser, but the policy params (what a checkpoint saves) hold only
+    ``{"net", "obs_norm"}``; the held-out loss (early stopping) is the task's alone.
     """
     check_common(config)
+    terms = tuple(getattr(config, "auxiliary", ()))
+    auxiliary.check(terms)
     net = make_network(spec)
     validate_dataset(data, {"obs": (OBS_DIM,), target_key: target_shape}, name=f"{kind} dataset")
-    arrays = to_device(data, ["obs", target_key])
-    train_data, val_data = split_dataset(arrays, config.val_fraction)
-    check_batch(config.batch_size, train_data["obs"].shape[0])
-    if val_data is not None:
-        val_data = {k: v[: config.eval_max_rows] for k, v in val_data.items()}
+    train_data, val_data = train_eval_split(to_device(data, ["obs", target_key]), config)
     optimizer = make_optimizer(config.learning_rate, config.warmup_steps, config.loop.total_steps,
                                config.min_lr_ratio, config.grad_clip)
     obs_norm = normalizer_fit(train_data["obs"]) if config.normalize_obs else normalizer_identity()
+    dims = auxiliary.network_dims(net) if terms else {}
 
     def predict(params, obs):
         return net.apply(params["net"], normalize(params["obs_norm"], obs))
 
     def init(key: jax.Array) -> TrainingState:
-        params = {"net": net.init(key), "obs_norm": obs_norm}
-        return TrainingState(params=params, opt_state=optimizer.init(params["net"]),
+        # the network's key is the run's own (as without auxiliaries); the modules' is derived from it
+        params = {"net": net.init(key), "obs_norm": obs_norm,
+                  "aux": auxiliary.init(terms, jax.random.fold_in(key, 1), dims) if terms else {}}
+        return TrainingState(params=params, opt_state=optimizer.init(_trained(params)),
                              step=jnp.zeros((), jnp.int32))
 
-    def loss_fn(net_params, norm, batch):
-        pred = predict({"net": net_params, "obs_norm": norm}, batch["obs"])
-        return jnp.mean(row_loss(pred, batch[target_key]))
+    def loss_fn(trained, norm, batch, key):
+        obs_n = normalize(norm, batch["obs"])
+        loss = jnp.mean(row_loss(net.apply(trained["net"], obs_n), batch[target_key]))
+        aux_loss, logs = auxiliary.total_loss(terms, trained["aux"], {**batch, "obs": obs_n},
+                                              lambda o: net.apply_aux(trained["net"], o)[1], key)
+        return loss + aux_loss, logs
 
-    def update(state: TrainingState, batch: dict) -> tuple[TrainingState, dict]:
-        # 1. gradient of the loss on the minibatch; 2. Adam step (warmup + cosine)
-        loss, grads = jax.value_and_grad(loss_fn)(state.params["net"], state.params["obs_norm"], batch)
-        updates, opt_state = optimizer.update(grads, state.opt_state, state.params["net"])
-        net_params = jax.tree_util.tree_map(lambda p, u: p + u, state.params["net"], updates)
-        new = state.replace(params={**state.params, "net": net_params}, opt_state=opt_state,
-                            step=state.step + 1)
-        return new, {"loss": loss}
+    def make_update(key: jax.Array):
+        aux_key = jax.random.fold_in(key, AUX_FOLD)  # the chunk's key draws its minibatches; this, the modules'
+
+        def update(state: TrainingState, batch: dict) -> tuple[TrainingState, dict]:
+            # 1. gradient of the loss (task + auxiliaries) on the minibatch; 2. Adam step (warmup + cosine)
+            (loss, logs), grads = jax.value_and_grad(loss_fn, has_aux=True)(
+                _trained(state.params), state.params["obs_norm"], batch, jax.random.fold_in(aux_key, state.step))
+            updates, opt_state = optimizer.update(grads, state.opt_state, _trained(state.params))
+            trained = jax.tree_util.tree_map(lambda p, u: p + u, _trained(state.params), updates)
+            new = state.replace(params={**state.params, **trained}, opt_state=opt_state, step=state.step + 1)
+            return new, {"loss": loss, **logs}
+
+        return update
 
     steps = config.loop.steps_per_chunk
 
     @jax.jit
     def train_chunk(state, key, d):
-        return scan_updates(update, state, d, key, steps, config.batch_size, config.loop.scan_unroll)
+        return scan_updates(make_update(key), state, d, key, steps, config.batch_size, config.loop.scan_unroll)
 
-    evaluate = None
-    if val_data is not None:
-        @jax.jit
-        def evaluate(state, vd):
-            val = batched_mean(lambda rows: row_loss(predict(state.params, rows["obs"]), rows[target_key]),
-                               vd, config.eval_batch)
-            return {"val_loss": val}
-
+    evaluate = make_evaluate(lambda state, rows: row_loss(predict(state.params, rows["obs"]), rows[target_key]),
+                             val_data, config.eval_batch)
     return Trainer(kind=kind, config=config, network=spec, loop=config.loop,
                    samples_per_step=config.batch_size, init=init, train_chunk=train_chunk,
                    data=train_data, evaluate=evaluate, eval_data=val_data,
-                   policy_params=lambda s: s.params, policy_fn=policy_fn)
+                   policy_params=policy_params, policy_fn=policy_fn)
+
+
+def _trained(params: dict) -> dict:
+    """What the optimiser updates: the network and the auxiliary modules (not the fitted normaliser)."""
+    return {"net": params["net"], "aux": params["aux"]}
+
+
+def policy_params(state: TrainingState) -> dict:
+    """The saved policy's params {"net", "obs_norm"}: auxiliary modules never reach a checkpoint."""
+    return {"net": state.params["net"], "obs_norm": state.params["obs_norm"]}
 
 
 def default_loop(total_steps: int = 600_000) -> LoopConfig:

@@ -17,6 +17,7 @@ from typing import Any, Callable
 import jax
 import jax.numpy as jnp
 
+from navlab.sim.auxiliary import AuxTerm
 from navlab.sim.nets import GOAL_DIST_SCALE_M, NetworkSpec, clip_command, make_network, normalize
 from navlab.sim.train.common import LoopConfig, Trainer, make_pure_train
 from navlab.sim.errors import ConfigError
@@ -68,6 +69,7 @@ class TrajectoryConfig:
     eval_batch: int = 8_192
     normalize_obs: bool = True
     pure_pursuit: PurePursuitConfig = PurePursuitConfig()
+    auxiliary: tuple[AuxTerm, ...] = ()  # plugin auxiliary losses (navlab.sim.auxiliary), trained beside the policy
 
 
 def default_config(encoder: str = "mlp") -> TrajectoryConfig:
