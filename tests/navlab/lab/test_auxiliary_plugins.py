@@ -104,7 +104,8 @@ def per_row():
 
 @register("auxiliary", "nan")
 def nan(scale=1.0):
-    return (lambda key, dims: {}), (lambda p, batch, forward, key: jnp.log(-scale * jnp.abs(batch["action"]).sum()))
+    # finite at its default scale, -inf at the card's 3: the check builds it with the card's params
+    return (lambda key, dims: {}), (lambda p, batch, forward, key: jnp.log(3.0 - scale) * jnp.mean(batch["action"]))
 '''
 
 
@@ -113,17 +114,14 @@ def test_the_jailed_check_runs_auxiliaries_with_the_cards_params_and_names_each_
     ws = tmp_path / "ws"
     (ws / "plugins").mkdir(parents=True)
     (ws / "plugins" / EXAMPLE.name).write_text(EXAMPLE.read_text())
-    exp = card(auxiliary=[AUX, {"name": "nan", "params": {"scale": 2.0}}])
-    (ws / CONFIG).write_text(config_toml(exp))
+    (ws / CONFIG).write_text(config_toml(card(auxiliary=[AUX])))
     assert plugin_check.problems(ws, tmp_path / "lab") == []
     (ws / "plugins" / "bad.py").write_text(BAD)
+    (ws / CONFIG).write_text(config_toml(card(auxiliary=[{"name": "density-invariance", "params": {"radius": 1.0}},
+                                                         {"name": "nan", "params": {"scale": 3.0}}])))
     [problem] = plugin_check.problems(ws, tmp_path / "lab")
     assert "auxiliary plugin 'per-row' returned (4,) for a minibatch of 4" in problem and "expected one scalar" in problem
     assert "auxiliary plugin 'nan' gave a non-finite loss" in problem
-    exp = card(auxiliary=[{"name": "density-invariance", "params": {"radius": 1.0}}])
-    (ws / CONFIG).write_text(config_toml(exp))
-    (ws / "plugins" / "bad.py").unlink()
-    [problem] = plugin_check.problems(ws, tmp_path / "lab")
     assert "auxiliary plugin 'density-invariance'" in problem and "refused params {'radius': 1.0}" in problem
 
 
