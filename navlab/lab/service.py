@@ -165,11 +165,12 @@ class NavLab:
         report.checks.append(Check(name="plugins_import", passed=not problems,
                                    why="; ".join(problems) or "every plugin imports cleanly (checked in a separate "
                                                               "process)"))
-        # run the plugins' encoders / reward terms on abstract inputs (jailed), once they import at all
+        # run the plugins' encoders / reward terms / auxiliaries on abstract inputs (jailed), once they import at all
         shapes = plugin_check.problems(self.workspaces.path(card_id), self.root) if not problems else []
         report.checks.append(Check(name="plugins_shapes", passed=not shapes,
-                                   why="; ".join(shapes) or "plugin encoders and reward terms return the expected "
-                                                            "shapes (run on abstract inputs in the sandbox)"))
+                                   why="; ".join(shapes) or "plugin encoders, reward terms and auxiliary losses "
+                                                            "return the expected shapes (run on abstract inputs in "
+                                                            "the sandbox)"))
         report.passed = report.passed and not problems and not shapes
         config = self.workspaces.config(card_id)
         if config.inference_time:

@@ -3,12 +3,13 @@
 Paradigms map to trainer modules; a workspace's ``trainer`` table overrides the trainer's
 defaults by field name (``steps``, ``steps_per_chunk`` and ``patience`` set its loop), and its
 ``network`` sets the policy network's hidden sizes, encoder and head. IQL keeps the paper's own
-networks (actor 2 x 256, critics 3 x 256) and learns from the appendix-B reward, computed from the
-dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
+networks (actor 2 x 256, critics 3 x 256; the card's encoder is the actor's) and learns from the
+appendix-B reward, computed from the dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
 ``ppo-privileged``) need no dataset: their ``trainer`` keys are PPOConfig fields (``total_steps``
 counts environment steps, ``num_envs``), ``network`` sets the actor and ``reward`` the term scales.
 DAgger's ``trainer`` keys are DAggerConfig fields (``rounds``, ``beta0``, ``beta_decay``,
 ``episodes_per_round``, ``warm_start``) and, for the rest, its BC student's keys as in PIL control.
+``network.auxiliary`` adds plugin auxiliary losses to PIL control, PIL trajectory and DAgger's student.
 
 Imports of `navlab.sim` sit inside the functions: they run in job processes (and the lab's server
 processes import this module without JAX).
