@@ -25,7 +25,7 @@ from pathlib import Path
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
 
-AUX = {"name": "density-invariance", "weight": 0.5, "params": {"thin": 0.25, "phantoms": 2}}
+AUX = {"name": "density-invariance", "weight": 0.02, "params": {"thin": 0.25, "phantoms": 2}}
 
 
 def machine() -> dict:

@@ -2,20 +2,25 @@
 
 The policy trains at density 0.04 and is evaluated at six. This loss asks the core network (its last
 hidden layer, what the head reads) to see the same thing in an observation and in the same observation
-as if the forest were sparser or denser: some LiDAR returns thinned to free space (a tree that is not
-there) and a few phantom obstacles added (a tree that is). The perturbed core is pulled towards the
-clean one, held fixed (stop-gradient, so the task loss alone anchors it and nothing collapses):
+as if the forest beyond the nearest trees were sparser or denser: far LiDAR returns thinned to free
+space (a tree that is not there) and phantom obstacles added in the far field (a tree that is). Near
+returns are left alone: they decide the command, and a policy must not be invariant to them. The
+perturbed core is pulled towards the clean one, held fixed (stop-gradient, so the task loss alone
+anchors it and nothing collapses):
 
     loss = E‖core(perturb(obs)) − sg(core(obs))‖² / (Σ_j Var sg(core(obs))_j + 1e-6)
 
-normalised by the clean core's spread so that the weight means the same whatever its scale.
-The trainer feeds observations normalised per feature, so "free space" for a beam is the farthest
-value the minibatch shows for it (its per-beam max: the 10 m no-return range when any row sees it),
-and a phantom's range lies between the nearest value and the mean of that beam. It has no parameters
-of its own; it shapes the encoder and the core, and nothing of it reaches the policy checkpoint.
+normalised by the clean core's spread so that its scale does not depend on the network's.
+The trainer feeds observations normalised per feature, so distances are relative to the minibatch:
+a beam's return is "far" when it is beyond that beam's batch mean, "free space" is the farthest value
+the batch shows for the beam (its max: the 10 m no-return range when any row sees it), and a phantom
+lies between the mean and the max. It has no parameters of its own; it shapes the encoder and the
+core, and nothing of it reaches the policy checkpoint.
 
+Weight: the loss is of order 0.1 while PIL control's and DAgger's task loss is of order 0.01, so a weight
+near 0.02 keeps it a fraction of the task's (0.5 let it dominate: benchmarks/results/density_invariance_*).
 Copy into a workspace's plugins/ and add it to the card's config (PIL control, PIL trajectory, DAgger):
-``network.auxiliary = [{name = "density-invariance", weight = 0.1, params = {thin = 0.25, phantoms = 2}}]``.
+``network.auxiliary = [{name = "density-invariance", weight = 0.02, params = {thin = 0.25, phantoms = 2}}]``.
 """
 
 import jax
@@ -27,17 +32,18 @@ LIDAR = slice(2, 66)  # obs[2:66]: the 64 LiDAR beams
 
 
 def perturb(obs, key, thin, phantoms, width):
-    """obs [B, 75] (normalised) as if at another density: beams thinned to free space with probability
-    `thin`, and `phantoms` arcs of `width` beams per row made nearer (never farther than what is there)."""
+    """obs [B, 75] (normalised) as if the far field had another density: far beams thinned to free space
+    with probability `thin`, and `phantoms` arcs of `width` beams per row given a far-field obstacle (a
+    phantom never moves a return outwards, so near returns stay as they are)."""
     beams = obs[..., LIDAR]
-    free, near, mean = beams.max(axis=0), beams.min(axis=0), beams.mean(axis=0)  # per beam, over the batch
+    free, mean = beams.max(axis=0), beams.mean(axis=0)  # per beam, over the minibatch
     k_thin, k_pos, k_rng = jax.random.split(key, 3)
-    beams = jnp.where(jax.random.uniform(k_thin, beams.shape) < thin, free, beams)
+    beams = jnp.where((beams > mean) & (jax.random.uniform(k_thin, beams.shape) < thin), free, beams)
     n_rows, n_beams = beams.shape
     centre = jax.random.randint(k_pos, (n_rows, phantoms), 0, n_beams)
     offset = (jnp.arange(n_beams)[None, None, :] - centre[..., None]) % n_beams
     arc = (offset < width).any(axis=1)  # [B, 64]: the beams a phantom covers
-    ranges = near + jax.random.uniform(k_rng, (n_rows, 1)) * (mean - near)
+    ranges = mean + jax.random.uniform(k_rng, (n_rows, 1)) * (free - mean)
     beams = jnp.where(arc, jnp.minimum(beams, ranges), beams)
     return obs.at[..., LIDAR].set(beams)
 
@@ -46,7 +52,7 @@ def perturb(obs, key, thin, phantoms, width):
           params={"thin": "probability a LiDAR return is thinned to free space (0-1)",
                   "phantoms": "phantom obstacles added per observation (int)",
                   "width": "beams each phantom covers (int)"},
-          description="core features invariant to thinned / phantom LiDAR returns (another density)")
+          description="core features invariant to thinned / phantom far-field LiDAR returns (another density)")
 def density_invariance(thin=0.25, phantoms=2, width=3):
     thin, phantoms, width = float(thin), int(phantoms), int(width)
 
