@@ -24,6 +24,9 @@ from pathlib import Path
 
 ROOT = Path(__file__).resolve().parents[2]
 sys.path.insert(0, str(ROOT))
+# The jailed checks' process limit (64) counts every thread of the user on the machine: on a shared one
+# (other JAX processes running) a check's own JAX threads then fail to start (SIGABRT). Raise it here.
+os.environ.setdefault("NODRIFT_JAIL_PROCESSES", "1024")
 
 AUX = {"name": "density-invariance", "weight": 0.02, "params": {"thin": 0.25, "phantoms": 2}}
 
