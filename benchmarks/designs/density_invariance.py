@@ -1,9 +1,10 @@
 """The density-invariance auxiliary head (paper Hybrid II A/B) against its matched control, at small scale.
 
-    python benchmarks/designs/density_invariance.py [--episodes 100] [--scale small] [--out benchmarks/results]
+    python benchmarks/designs/density_invariance.py [--episodes 100] [--scale small] [--weight 0.002]
+                                                    [--out benchmarks/results]
 
 Builds both DAgger cards through MCP with the proof harness (tests/navlab/proofs/support.py): the design
-(`network.auxiliary = [density-invariance, weight 0.5]`, the shipped example plugin) and the control (the
+(`network.auxiliary = [density-invariance, weight --weight]`, the shipped example plugin) and the control (the
 anchor as it is); a real worker runs every job, the evaluation is the pinned six-density sweep with
 `--episodes` per density. Writes JSON (machine, composites, per-density success, the aux loss per round,
 job wall times). One seed (0): indicative only.
@@ -28,7 +29,8 @@ sys.path.insert(0, str(ROOT))
 # (other JAX processes running) a check's own JAX threads then fail to start (SIGABRT). Raise it here.
 os.environ.setdefault("NODRIFT_JAIL_PROCESSES", "1024")
 
-AUX = {"name": "density-invariance", "weight": 0.02, "params": {"thin": 0.25, "phantoms": 2}}
+# weight 0.002: 41.3 vs the control's 38.3; 0.02: 20.8 (small, seed 0, 100 episodes; results/density_invariance_*)
+AUX = {"name": "density-invariance", "weight": 0.002, "params": {"thin": 0.25, "phantoms": 2}}
 
 
 def machine() -> dict:
@@ -59,10 +61,11 @@ async def main(args) -> dict:
     parent = f"anchor:dagger@{args.scale}"
     cards = [Design("dagger-b1", "dagger", parent, "density-invariance auxiliary head",
                     plugins={"density_invariance_aux.py": example("density_invariance_aux.py")},
-                    changes={"network.auxiliary": [AUX]}),
+                    changes={"network.auxiliary": [{**AUX, "weight": args.weight}]}),
              Design("dagger-b2", "dagger", parent, "matched control (no auxiliary)")]
     lab = Path(tempfile.mkdtemp(prefix="density-invariance-")) / "lab"
-    out = {"scale": args.scale, "episodes_per_density": args.episodes, "seed": 0, "auxiliary": AUX, "cards": {}}
+    out = {"scale": args.scale, "episodes_per_density": args.episodes, "seed": 0,
+           "auxiliary": {**AUX, "weight": args.weight}, "cards": {}}
     for design in cards:
         t = time.perf_counter()
         outcome = await build_and_run(lab, design, episodes=args.episodes, job_timeout_s=args.job_timeout_s)
@@ -76,12 +79,13 @@ if __name__ == "__main__":
     p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     p.add_argument("--episodes", type=int, default=100)
     p.add_argument("--scale", default="small", choices=("small", "tiny"))
+    p.add_argument("--weight", type=float, default=AUX["weight"])
     p.add_argument("--job-timeout-s", type=float, default=3600.0)
     p.add_argument("--out", default=str(ROOT / "benchmarks" / "results"))
     args = p.parse_args()
     result = asyncio.run(main(args))
     result = {"machine": machine(), "load_avg_at_end": os.getloadavg(), **result,
               "note": "one seed: indicative only"}
-    path = Path(args.out) / f"density_invariance_{args.scale}.json"
+    path = Path(args.out) / f"density_invariance_{args.scale}_w{args.weight:g}.json"
     path.write_text(json.dumps(result, indent=1, default=str))
     print(path)

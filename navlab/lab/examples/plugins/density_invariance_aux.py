@@ -17,10 +17,11 @@ the batch shows for the beam (its max: the 10 m no-return range when any row see
 lies between the mean and the max. It has no parameters of its own; it shapes the encoder and the
 core, and nothing of it reaches the policy checkpoint.
 
-Weight: the loss is of order 0.1 while PIL control's and DAgger's task loss is of order 0.01, so a weight
-near 0.02 keeps it a fraction of the task's (0.5 let it dominate: benchmarks/results/density_invariance_*).
+Weight: keep it small. Adam moves even the parameters only this loss reaches, so its weight counts
+more than its size suggests: DAgger at small scale (one seed, 100 episodes a density) scored 41.3 with
+weight 0.002 and 20.8 with 0.02, against 38.3 for the control (benchmarks/results/density_invariance_small_w*).
 Copy into a workspace's plugins/ and add it to the card's config (PIL control, PIL trajectory, DAgger):
-``network.auxiliary = [{name = "density-invariance", weight = 0.02, params = {thin = 0.25, phantoms = 2}}]``.
+``network.auxiliary = [{name = "density-invariance", weight = 0.002, params = {thin = 0.25, phantoms = 2}}]``.
 """
 
 import jax
