@@ -75,7 +75,7 @@ def check_loaded(exp=None) -> list[str]:
         except Exception as exc:
             found.append(f"reward term plugin {name!r} raised on a step of {BATCH} envs: {type(exc).__name__}: {exc}")
     found += _critic_features()
-    found += _auxiliaries()
+    found += check_auxiliary(exp)
     found += check_filters()
     return found
 
@@ -233,40 +233,57 @@ def _critic_features() -> list[str]:
     return found
 
 
-def _auxiliaries() -> list[str]:
+# the targets of a supervised minibatch beside "obs", by paradigm (what an auxiliary loss may read)
+AUX_TARGETS = {"pil-control": {"action": (3,)}, "dagger": {"action": (3,)}, "pil-trajectory": {"waypoints": (10, 2)},
+               "ppo": {"action": (3,), "advantage": (), "target": ()},
+               "ppo-privileged": {"action": (3,), "advantage": (), "target": ()}}
+
+
+def check_auxiliary(exp=None) -> list[str]:
+    """Each plugin auxiliary module installed in this process (built with the card's params for it, else its
+    defaults, by `trainers.install_plugins`): init and
+    loss on an abstract minibatch of 4 through the card's policy network (a scalar loss), then on a
+    concrete one (a finite loss and finite gradients for its params and the network's)."""
     import jax
     import jax.numpy as jnp
     import numpy as np
 
     from navlab.sim import auxiliary, nets
 
-    core = 128
-    w = jax.random.normal(jax.random.PRNGKey(1), (nets.OBS_DIM, core)) / jnp.sqrt(nets.OBS_DIM)
-
-    def forward(obs):  # stands in for the policy network: the shapes its apply_aux gives
-        return {"features": obs, "core": jnp.tanh(obs @ w)}
-
-    obs = jnp.asarray(np.random.default_rng(0).uniform(0.0, 1.0, (BATCH, nets.OBS_DIM)), jnp.float32)
-    batch = {"obs": obs, "action": jnp.zeros((BATCH, 3)), "advantage": jnp.zeros((BATCH,)),
-             "target": jnp.zeros((BATCH,))}
-    dims = {"features": nets.OBS_DIM, "core": core, "obs": nets.OBS_DIM}
     found = []
+    given = {a.name: a.params for a in exp.network.auxiliary} if exp is not None else {}
+    spec = nets.NetworkSpec(hidden=tuple(exp.network.hidden), encoder=exp.network.encoder) if exp else nets.NetworkSpec()
+    targets = AUX_TARGETS.get(exp.paradigm if exp is not None else "", {})
     for name, (init, loss) in sorted(auxiliary.PLUGIN_AUXILIARY.items()):
+        params = given.get(name, {})
         what = f"auxiliary plugin {name!r}"
         try:
-            params = init(jax.random.PRNGKey(0), dict(dims))
-            out = jax.eval_shape(lambda p: loss(p, batch, forward, jax.random.PRNGKey(2)), params)
+            net = nets.make_network(spec)
+            dims = auxiliary.network_dims(net)
+            shapes = {"obs": (BATCH, nets.OBS_DIM), **{k: (BATCH, *s) for k, s in targets.items()}}
+            key = jax.ShapeDtypeStruct((2,), jnp.uint32)
+            net_params = jax.eval_shape(net.init, key)
+            aux_params = jax.eval_shape(lambda k: init(k, dict(dims)), key)
+
+            def value(ap, np_, batch, k):
+                return loss(ap, batch, lambda o: net.apply_aux(np_, o)[1], k)
+
+            out = jax.eval_shape(value, aux_params, net_params,
+                                 {k: jax.ShapeDtypeStruct(s, jnp.float32) for k, s in shapes.items()}, key)
             if getattr(out, "shape", None) != ():
-                found.append(f"{what}'s loss returned {getattr(out, 'shape', type(out).__name__)} on a batch of "
-                             f"{BATCH}; expected one scalar, shape ()")
+                found.append(f"{what} returned {getattr(out, 'shape', type(out).__name__)} for a minibatch of "
+                             f"{BATCH} (dims {dims}); expected one scalar loss, shape ()")
                 continue
-            value, grads = jax.value_and_grad(lambda p: loss(p, batch, forward, jax.random.PRNGKey(2)))(params)
-            if not (np.isfinite(float(value)) and all(np.all(np.isfinite(np.asarray(g)))
-                                                      for g in jax.tree_util.tree_leaves(grads))):
-                found.append(f"{what}'s loss or its gradient is NaN/inf on a batch of {BATCH} observations in "
-                             "[0, 1]; expected finite values")
+            k0 = jax.random.PRNGKey(0)
+            batch = {k: jax.random.normal(jax.random.fold_in(k0, i), s) for i, (k, s) in enumerate(shapes.items())}
+            concrete = (init(k0, dict(dims)), net.init(k0))
+            v, grads = jax.value_and_grad(value, argnums=(0, 1))(*concrete, batch, k0)
+            if not (np.isfinite(float(v)) and all(np.all(np.isfinite(np.asarray(g)))
+                                                  for g in jax.tree_util.tree_leaves(grads))):
+                found.append(f"{what} gave a non-finite loss ({float(v)}) or gradients on a minibatch of {BATCH} "
+                             "normal observations; expected finite values")
         except Exception as exc:
-            found.append(f"{what} raised on a batch of {BATCH} (dims {dims}): {type(exc).__name__}: {exc}")
+            found.append(f"{what} raised on a minibatch of {BATCH} (params {params}): {type(exc).__name__}: {exc}")
     return found
 
 

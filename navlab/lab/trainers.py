@@ -3,12 +3,13 @@
 Paradigms map to trainer modules; a workspace's ``trainer`` table overrides the trainer's
 defaults by field name (``steps``, ``steps_per_chunk`` and ``patience`` set its loop), and its
 ``network`` sets the policy network's hidden sizes, encoder and head. IQL keeps the paper's own
-networks (actor 2 x 256, critics 3 x 256) and learns from the appendix-B reward, computed from the
-dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
+networks (actor 2 x 256, critics 3 x 256; the card's encoder is the actor's) and learns from the
+appendix-B reward, computed from the dataset's goal distances and the expert's waypoints. The online paradigms (``ppo``,
 ``ppo-privileged``) need no dataset: their ``trainer`` keys are PPOConfig fields (``total_steps``
 counts environment steps, ``num_envs``), ``network`` sets the actor and ``reward`` the term scales.
 DAgger's ``trainer`` keys are DAggerConfig fields (``rounds``, ``beta0``, ``beta_decay``,
 ``episodes_per_round``, ``warm_start``) and, for the rest, its BC student's keys as in PIL control.
+``network.auxiliary`` adds plugin auxiliary losses to PIL control, PIL trajectory and DAgger's student.
 
 Imports of `navlab.sim` sit inside the functions: they run in job processes (and the lab's server
 processes import this module without JAX).
@@ -45,8 +46,9 @@ def _override(cfg, overrides: dict[str, Any], changes: dict[str, Any], paradigm:
     fields = {f.name for f in dataclasses.fields(cfg)}
     unknown = sorted(set(overrides) - fields)
     if unknown:
+        not_keys = {'loop', 'network', 'networks', 'policy', 'value', 'rewards', 'auxiliary'}
         raise PipelineError(f"trainer keys {unknown} are not fields of the {paradigm} trainer; valid: "
-                            f"{sorted(fields - {'loop', 'network', 'networks', 'policy', 'value', 'rewards'}) + extra_valid}")
+                            f"{sorted(fields - not_keys) + extra_valid}")
     for key, value in overrides.items():
         current = getattr(cfg, key)
         changes[key] = tuple(value) if isinstance(current, tuple) else type(current)(value) \
@@ -95,7 +97,7 @@ def install_plugins(exp: ExperimentConfig | None = None, problems: list[str] | N
         ppo.PLUGIN_CRITIC_FEATURES[name] = feature
     aux = {} if exp is None else {a.name: a.params for a in exp.network.auxiliary}
     for name, pair in _built("auxiliary", aux, exp is None or problems is not None, problems, "(init, loss)",
-                             lambda f: isinstance(f, tuple) and len(f) == 2 and all(callable(g) for g in f)):
+                             _is_pair):
         auxiliary.PLUGIN_AUXILIARY[name] = pair
 
 
@@ -132,6 +134,19 @@ def _built(kind: str, configured: dict[str, dict], every: bool, problems: list[s
             continue
         built.append((info.name, value))
     return built
+
+
+def _is_pair(value) -> bool:
+    return isinstance(value, tuple) and len(value) == 2 and all(callable(f) for f in value)
+
+
+def auxiliary_pair(name: str, params: dict[str, float]):
+    """The (init, loss) pair of registered auxiliary module `name`, built by its factory with `params`."""
+    from navlab.lab import components
+
+    components.get("auxiliary", name)  # unknown: a ComponentError naming the registered ones
+    [(_, pair)] = _built("auxiliary", {name: params}, False, None, "(init, loss)", _is_pair)
+    return pair
 
 
 def online_trainer_config(exp: ExperimentConfig):
@@ -217,6 +232,16 @@ def _supervised_config(exp: ExperimentConfig, cfg, overrides: dict[str, Any], ex
     if exp.paradigm == "pil-trajectory":
         changes["network"] = dataclasses.replace(changes["network"], tracker_head=exp.network.tracker_head)
         changes["pure_pursuit"] = _controller(cfg.pure_pursuit, exp.controller)
+    if hasattr(cfg, "auxiliary"):
+        from navlab.sim.auxiliary import AuxTerm
+
+        changes["auxiliary"] = tuple(AuxTerm(a.name, float(a.weight)) for a in exp.network.auxiliary)
+    elif exp.network.auxiliary:
+        raise PipelineError(f"network.auxiliary {[a.name for a in exp.network.auxiliary]}: the {exp.paradigm} trainer "
+                            "takes no auxiliary losses (PIL control, PIL trajectory and DAgger's student do); remove "
+                            "them or change the paradigm")
+    if exp.paradigm == "iql":  # the card's encoder is the actor's (critics keep theirs: navlab.sim.train.iql)
+        cfg = trainer_module("iql").with_actor_encoder(cfg, exp.network.encoder)
     return _override(cfg, overrides, changes, exp.paradigm, sorted(LOOP_KEYS) + extra_valid)
 
 

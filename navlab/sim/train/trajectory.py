@@ -25,6 +25,7 @@ from typing import Callable
 import jax
 import jax.numpy as jnp
 
+from navlab.sim.auxiliary import AuxTerm
 from navlab.sim.nets import (GOAL_DIST_SCALE_M, PLUGIN_TRACKER_HEADS, NetworkSpec, clip_command, make_network,
                              normalize)
 from navlab.sim.train.common import LoopConfig, Trainer, make_pure_train
@@ -77,6 +78,7 @@ class TrajectoryConfig:
     eval_batch: int = 8_192
     normalize_obs: bool = True
     pure_pursuit: PurePursuitConfig = PurePursuitConfig()
+    auxiliary: tuple[AuxTerm, ...] = ()  # plugin auxiliary losses (navlab.sim.auxiliary), trained beside the policy
 
 
 def default_config(encoder: str = "mlp") -> TrajectoryConfig:
