@@ -77,7 +77,7 @@ def test_the_example_pulls_a_perturbed_observation_towards_the_clean_one(example
 
 def test_auxiliary_params_the_factory_refuses_are_a_clear_error(example):
     with pytest.raises(trainers.PipelineError, match=r"auxiliary plugin 'density-invariance'.*refused params "
-                                                     r"\{'radius': 2.0\}.*its params are"):
+                                                     r"\{'radius': 2.0\}.*its registered params are"):
         trainers.trainer_config(card(auxiliary=[{"name": "density-invariance", "params": {"radius": 2.0}}]))
 
 

@@ -199,5 +199,6 @@ def test_the_jailed_shape_check_passes_the_examples_and_names_wrong_critic_featu
     [problem] = plugin_check.problems(ws, tmp_path / "lab")
     assert "critic feature plugin 'flat-clearance' returned (4,) for 4 envs; expected [B, k]" in problem
     assert "critic_feature plugin 'needs-scale'" in problem and "refused params {}" in problem
-    assert "auxiliary plugin 'vector-loss''s loss returned (4,) on a batch of 4; expected one scalar" in problem
-    assert "auxiliary plugin 'nan-loss''s loss or its gradient is NaN/inf" in problem
+    assert "auxiliary plugin 'vector-loss' returned (4,) for a minibatch of 4" in problem
+    assert "expected one scalar loss, shape ()" in problem
+    assert "auxiliary plugin 'nan-loss' gave a non-finite loss" in problem
