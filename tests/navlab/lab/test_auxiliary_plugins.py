@@ -19,6 +19,7 @@ from navlab.sim.checkpoints import save_checkpoint
 from navlab.sim.train import bc
 from navlab.sim.train.common import fit
 from tests.navlab.diag_support import tiny_config
+from tests.navlab.plugin_support import examples_loaded
 
 EXAMPLE = Path(components.__file__).parent / "examples" / "plugins" / "density_invariance_aux.py"
 AUX = {"name": "density-invariance", "weight": 0.5, "params": {"thin": 0.5, "phantoms": 3}}
@@ -27,12 +28,8 @@ AUX = {"name": "density-invariance", "weight": 0.5, "params": {"thin": 0.5, "pha
 @pytest.fixture
 def example():
     """Load the example as a job process does; forget it afterwards (the registries are global)."""
-    before = dict(components._REGISTRY)
-    components.load_file(EXAMPLE, "nodrift_plugins.examples.density_aux", "plugin examples/density", "plugin density")
-    yield
-    components._REGISTRY.clear()
-    components._REGISTRY.update(before)
-    auxiliary.PLUGIN_AUXILIARY.clear()
+    with examples_loaded(EXAMPLE.name):
+        yield
 
 
 def with_(exp, **fields):

@@ -18,6 +18,7 @@ from navlab.lab.workspace import CONFIG, config_toml
 from navlab.sim import datasets, expert
 from navlab.sim.datasets import ROWS, apply_transforms, generate_expert_dataset, load_dataset
 from navlab.sim.errors import ConfigError, DatasetError
+from tests.navlab.plugin_support import examples_loaded
 
 EXAMPLE = Path(components.__file__).parent / "examples" / "plugins" / "strafe_brake.py"
 
@@ -25,15 +26,9 @@ EXAMPLE = Path(components.__file__).parent / "examples" / "plugins" / "strafe_br
 @pytest.fixture
 def plugins():
     """The strafe-brake example loaded and installed as a data job does; forgotten afterwards."""
-    before = dict(components._REGISTRY)
-    components.load_file(EXAMPLE, "nodrift_plugins.examples.strafe_brake", "plugin examples/strafe_brake.py",
-                         "plugin strafe_brake.py")
-    trainers.install_plugins()
-    yield
-    components._REGISTRY.clear()
-    components._REGISTRY.update(before)
-    expert.PLUGIN_EXPERT_LAYERS.clear()
-    datasets.PLUGIN_DATA_TRANSFORMS.clear()
+    with examples_loaded(EXAMPLE.name):
+        trainers.install_plugins()
+        yield
 
 
 def rows(n: int = 40) -> dict[str, np.ndarray]:

@@ -20,6 +20,7 @@ from navlab.sim.step_quantities import STEP_QUANTITIES
 from navlab.sim.train import bc, ppo
 from navlab.sim.train.common import fit
 from tests.navlab.diag_support import tiny_config
+from tests.navlab.plugin_support import examples_loaded
 
 EXAMPLES = Path(components.__file__).parent / "examples" / "plugins"
 
@@ -27,15 +28,8 @@ EXAMPLES = Path(components.__file__).parent / "examples" / "plugins"
 @pytest.fixture
 def examples():
     """Load the example plugins as a job process does; forget them afterwards (the registries are global)."""
-    before = dict(components._REGISTRY)
-    for path in sorted(EXAMPLES.glob("*.py")):
-        components.load_file(path, f"nodrift_plugins.examples.{path.stem}", f"plugin examples/{path.name}",
-                             f"plugin {path.name}")
-    yield
-    components._REGISTRY.clear()
-    components._REGISTRY.update(before)
-    nets.PLUGIN_ENCODERS.clear()
-    ppo.PLUGIN_REWARD_TERMS.clear()
+    with examples_loaded():
+        yield
 
 
 def with_(exp, **fields):

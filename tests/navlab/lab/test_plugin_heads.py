@@ -18,6 +18,7 @@ from navlab.sim.checkpoints import read_checkpoint_meta, save_checkpoint
 from navlab.sim.errors import ConfigError
 from navlab.sim.train import bc, trajectory
 from navlab.sim.train.common import fit
+from tests.navlab.plugin_support import examples_loaded
 
 EXAMPLES = Path(components.__file__).parent / "examples" / "plugins"
 TINY = {"steps": 40, "steps_per_chunk": 20, "batch_size": 32, "warmup_steps": 2}
@@ -26,15 +27,8 @@ TINY = {"steps": 40, "steps_per_chunk": 20, "batch_size": 32, "warmup_steps": 2}
 @pytest.fixture
 def examples():
     """Load the example plugins as a job process does; forget them afterwards (the registries are global)."""
-    before = dict(components._REGISTRY)
-    for name in ("lateral_nudge.py", "mlp_command_head.py"):
-        components.load_file(EXAMPLES / name, f"nodrift_plugins.examples.{name[:-3]}", f"plugin examples/{name}",
-                             f"plugin {name}")
-    yield
-    components._REGISTRY.clear()
-    components._REGISTRY.update(before)
-    nets.PLUGIN_HEADS.clear()
-    nets.PLUGIN_TRACKER_HEADS.clear()
+    with examples_loaded("lateral_nudge.py", "mlp_command_head.py"):
+        yield
 
 
 def card(paradigm: str, **network):

@@ -22,6 +22,7 @@ from navlab.sim.errors import ConfigError
 from navlab.sim.nets import NetworkSpec
 from navlab.sim.step_quantities import CRITIC_QUANTITIES
 from navlab.sim.train import ppo
+from tests.navlab.plugin_support import examples_loaded
 
 EXAMPLES = Path(components.__file__).parent / "examples" / "plugins"
 FEATURE = {"name": "nearest-clearance", "params": {"scale_m": 2.0}}
@@ -32,15 +33,8 @@ SMALL = dict(policy=NetworkSpec(hidden=(16, 16), head="gaussian"), value=Network
 @pytest.fixture
 def examples():
     """Load the two example plugins as a job process does; forget them afterwards (the registries are global)."""
-    before = dict(components._REGISTRY)
-    for name in ("clearance_critic.py", "set_encoder_aux.py"):
-        components.load_file(EXAMPLES / name, f"nodrift_plugins.examples.{name[:-3]}", f"plugin examples/{name}",
-                             f"plugin {name}")
-    yield
-    components._REGISTRY.clear()
-    components._REGISTRY.update(before)
-    ppo.PLUGIN_CRITIC_FEATURES.clear()
-    auxiliary.PLUGIN_AUXILIARY.clear()
+    with examples_loaded("clearance_critic.py", "set_encoder_aux.py"):
+        yield
 
 
 def card(paradigm="ppo-privileged", **fields):
