@@ -9,8 +9,11 @@ its built-ins; a workspace plugin (``plugins/*.py``) adds its own with the same 
     @register("diagnostic", "turn-rate", params={"window": "steps averaged (int)"})
     def turn_rate(subject, window=10): ...   # -> dict; see navlab.lab.diagnostics for `subject`
 
-Plugins may add modules around the core network and analysis tools; they may not touch the
-environment or the evaluation (the envelope check reads their imports).
+Plugins may add modules around the core network, change the demonstrations, shape PPO's reward and
+critic, filter the policy at test time and analyse; they may not touch the environment or the
+evaluation: they run only in the sandbox (navlab.lab.sandbox), a plugin card is evaluated from an
+exported policy without its code (navlab.lab.policy_export), and the envelope runs each plugin on
+abstract inputs of its kind (navlab.lab.plugin_check).
 """
 
 from __future__ import annotations
