@@ -12,6 +12,7 @@ learning tool.
 from typing import Annotated, Any
 
 import mcp_types as types
+from mcp.server.auth.middleware.auth_context import get_access_token
 from mcp.server.mcpserver import Context, Resolve, Sample
 from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import BaseModel, Field
@@ -39,13 +40,34 @@ class ExportedProfile(BaseModel):
     data: dict[str, Any] = Field(description="the JSON document; kkanbu_import takes it back")
 
 
+def _selector() -> str:
+    """Whose profile selection a call reads and sets: over HTTP the bearer token (one per agent; it
+    survives the stateless 2026-07-28 era, which has no MCP session), else the process, which over
+    stdio or in-process serves one caller."""
+    token = get_access_token()
+    return token.client_id if token is not None else ""
+
+
 class Oracle:
-    """The server's store and its current profile (chosen by `kkanbu_of_who`, or the snapshot)."""
+    """The server's store and each caller's current profile (chosen by `kkanbu_of_who`, or the snapshot).
+
+    Interview and answer sessions live in the profile's database, not here; the selection is the only
+    per-caller state the process holds, so two agents on one HTTP server never answer from each
+    other's profile.
+    """
 
     def __init__(self, store: KkanbuStore, frozen: str | None):
         self.store = store
-        self.current: str | None = None
+        self._selected: dict[str, str] = {}
         self.frozen = store.open_snapshot(frozen) if frozen else None
+
+    @property
+    def current(self) -> str | None:
+        return self._selected.get(_selector())
+
+    @current.setter
+    def current(self, name: str) -> None:
+        self._selected[_selector()] = name
 
     def profile(self, name: str | None = None):
         if self.frozen is not None:
