@@ -1,16 +1,21 @@
-"""kkanbu over streamable HTTP: each bearer token has its own selected profile, never the process's."""
+"""kkanbu selections: over HTTP each bearer token has its own selected profile; in-process, the process."""
 
 from __future__ import annotations
 
+import json
 import subprocess
 import sys
 
 import httpx2
+import mcp_types as types
 import pytest
 from mcp import Client
 from mcp.client.streamable_http import streamable_http_client
 
-from tests.servers.support import ERAS, ROOT, free_port, nodrift_cli, wait_for_port
+from servers.app import ServerConfig
+from servers.cli import build_server
+from servers.tokens import TokenStore
+from tests.servers.support import ERAS, ROOT, free_port, wait_for_port
 
 pytestmark = pytest.mark.anyio
 
@@ -44,14 +49,26 @@ def serve(lab):
 
 
 def token(lab) -> str:
-    done = nodrift_cli("token", "create", "--role", "operator", "--lab", str(lab))
-    assert done.returncode == 0, done.stderr
-    return done.stdout.strip()
+    """An operator token, minted in-process into the lab's auth.db as `nodrift token create` does."""
+    config = ServerConfig.create(lab=lab)
+    secret, _ = TokenStore(config.lab.auth_db).create("operator", config.manifest.default_arm)
+    return secret
 
 
-def client(url, bearer, era):
+def client(url, bearer, era, sampling_callback=None):
     headers = {"Authorization": f"Bearer {bearer}"}
-    return Client(streamable_http_client(url, http_client=httpx2.AsyncClient(headers=headers)), mode=era)
+    return Client(streamable_http_client(url, http_client=httpx2.AsyncClient(headers=headers)), mode=era,
+                  sampling_callback=sampling_callback)
+
+
+def sampler(seen: list):
+    reply = json.dumps({"answer": "Probe first.", "llm_confidence": 0.9, "uncertainty_reasoning": "direct"})
+
+    async def callback(ctx, params: types.CreateMessageRequestParams) -> types.CreateMessageResult:
+        seen.append(params)
+        return types.CreateMessageResult(role="assistant", model="test-llm",
+                                         content=types.TextContent(type="text", text=reply))
+    return callback
 
 
 async def ok(c, tool, args=None):
@@ -64,7 +81,8 @@ async def ok(c, tool, args=None):
 async def test_two_tokens_select_two_profiles_and_each_answers_from_its_own(lab, serve, era):
     url = serve()
     alice, bob = token(lab), token(lab)
-    async with client(url, alice, era) as a, client(url, bob, era) as b:
+    seen: list = []
+    async with client(url, alice, era, sampler(seen)) as a, client(url, bob, era) as b:
         await ok(a, "kkanbu_of_who", {"name": "alice"})
         await ok(b, "kkanbu_of_who", {"name": "bob"})  # after alice's selection: it must not replace hers
         await ok(a, "kkanbu_learn", {"content": "Probe failures before tuning.", "why": "mechanism first"})
@@ -77,15 +95,19 @@ async def test_two_tokens_select_two_profiles_and_each_answers_from_its_own(lab,
     assert (answer_a["profile"], answer_b["profile"]) == ("alice", "bob")
     assert "Probe failures before tuning." in str(export_a) and "Beat the anchor first." not in str(export_a)
     assert status_a != status_b
+    # Alice's client samples: the prompt, built before the tool body runs, holds her stances, not Bob's.
+    assert answer_a["generator"] == "mcp_sampling" and answer_b["generator"] != "mcp_sampling"
+    prompt = json.dumps([seen[0].system_prompt, *[m.content.text for m in seen[0].messages]])
+    assert "Probe failures before tuning." in prompt and "Beat the anchor first." not in prompt
     # A new connection with the same token keeps its selection (the token is the caller, not the connection).
     async with client(url, alice, era) as again:
         assert (await ok(again, "kkanbu_answer", {"question": QUESTION}))["profile"] == "alice"
 
 
 async def test_a_frozen_http_server_refuses_learning_for_every_token(lab, serve):
-    loaded = nodrift_cli("kkanbu", "load-example", "--lab", str(lab))
-    assert loaded.returncode == 0, loaded.stderr
-    snapshot = nodrift_cli("kkanbu", "freeze", "example", "--lab", str(lab)).stdout.split()[0]
+    async with Client(build_server("kkanbu", ServerConfig.create(lab=lab, role="operator")).mcp) as c:
+        await ok(c, "kkanbu_load_example")
+        snapshot = (await ok(c, "kkanbu_freeze"))["hash"]
     url = serve("--frozen", snapshot)
     async with client(url, token(lab), "auto") as a, client(url, token(lab), "legacy") as b:
         for c in (a, b):
@@ -94,3 +116,13 @@ async def test_a_frozen_http_server_refuses_learning_for_every_token(lab, serve)
             assert refused.is_error and "learning is disabled" in refused.content[0].text
             other = await c.call_tool("kkanbu_of_who", {"name": "someone-else"})
             assert other.is_error and "frozen snapshot" in other.content[0].text
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_in_process_the_process_is_the_one_caller(lab, era):
+    server = build_server("kkanbu", ServerConfig.create(lab=lab, role="operator"))
+    async with Client(server.mcp, mode=era) as c:
+        await ok(c, "kkanbu_of_who", {"name": "alice"})
+        await ok(c, "kkanbu_of_who", {"name": "bob"})
+    async with Client(server.mcp, mode=era) as c:  # a later client of the same process keeps the selection
+        assert (await ok(c, "kkanbu_answer", {"question": QUESTION}))["profile"] == "bob"
