@@ -10,7 +10,7 @@ is appended to the session and recorded in the advice ledger (with the snapshot 
 from __future__ import annotations
 
 import datetime as _dt
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Any
 
 from sqlstore import canonical_json
@@ -19,7 +19,8 @@ from . import validate as V
 from .curious import expire_answer_sessions
 from .llm import (DeterministicGenerator, GenerationRequest, arun_chain, as_generators,
                   extract_json, run_chain, text_value, unit_value)
-from .models import AnswerResult, ContextBundle, ContextNode
+from .models import AnswerResult, ContextBundle, ContextNode, RankedOption
+from .options import fuse, options_prompt, parse_llm_ranking, polarity, rank_options, relevance, validate_options
 from .records import ProfileRecords
 from .retrieval import FORMAT, retrieve, term_hits
 
@@ -36,17 +37,22 @@ class Plan:
     bundle: ContextBundle
     request: GenerationRequest
     note: str = ""
+    options: list[str] = field(default_factory=list)
+    ranked: list[RankedOption] | None = None  #: the graph's ranking of ``options`` (before fusion)
 
 
 def parse_answer(text: str) -> dict:
     obj = extract_json(text)
     return {"answer": text_value(obj, "answer"),
             "llm_confidence": unit_value(obj, "llm_confidence"),
-            "uncertainty_reasoning": text_value(obj, "uncertainty_reasoning", required=False)}
+            "uncertainty_reasoning": text_value(obj, "uncertainty_reasoning", required=False),
+            "ranking": obj.get("ranking")}  # only asked for with options; checked in finalize
 
 
-def prepare(profile: ProfileRecords, question: str, session_id: str | None, dry: bool = False) -> Plan:
+def prepare(profile: ProfileRecords, question: str, session_id: str | None, dry: bool = False,
+            options: list[str] | None = None) -> Plan:
     question = V.question(question)
+    options = validate_options(options)
     history: list[dict] = []
     note = ""
     if session_id is not None:
@@ -64,46 +70,84 @@ def prepare(profile: ProfileRecords, question: str, session_id: str | None, dry:
                             "content": t["content"]})
     bundle = retrieve(profile, question)
     msg = f"{bundle.prompt}\n\n# Question\n{question}"
+    keys = ("answer", "llm_confidence", "uncertainty_reasoning")
+    if options:
+        msg += "\n\n" + options_prompt(options)
+        keys += ("ranking",)
     req = GenerationRequest(purpose="answer", system=SYSTEM,
                             messages=tuple(history + [{"role": "user", "content": msg}]),
-                            expected_keys=("answer", "llm_confidence", "uncertainty_reasoning"),
-                            max_tokens=profile.config.max_tokens)
-    return Plan(question, session_id, bundle, req, note)
+                            expected_keys=keys, max_tokens=profile.config.max_tokens)
+    ranked = rank_options(profile, options) if options and not dry else None
+    return Plan(question, session_id, bundle, req, note, options, ranked)
 
 
 # --- the deterministic grounded answerer -----------------------------------------------------------
-def grounded_answer(bundle: ContextBundle) -> dict:
-    """Speak from the retrieved stances: first person, content + why, tensions named.
-    llm_confidence = directness: 0.15 + 0.75 × (share of question terms the best direct match covers),
-    halved when the best match is low-confidence; 0.1 when nothing matched."""
+#: below this share of the question's terms covered by the stances found, the answerer abstains
+#: rather than quote stances that only brush the question
+ABSTAIN_COVERAGE = 0.34
+
+
+def _how(terms: list[str], n: ContextNode) -> str:
+    """How a stance bears on the question: supports, warns against, or sets a condition."""
+    first = n.content.lower()
+    if first.startswith(("if ", "when ", "before ", "after ", "only ")) or " only if " in first:
+        return "sets a condition"
+    return "warns against it" if polarity(terms, n.content, n.node_type) < 0 else "supports it"
+
+
+def _options_text(ranked: list[RankedOption]) -> str:
+    live = [r for r in ranked if not r.abstained]
+    none = [r.option for r in ranked if r.abstained]
+    if not live:
+        return "No stance of mine applies to any of these options, so I will not rank them. "
+    out = f'Of the options I would take "{live[0].option}" (score {live[0].score:+.2f}): {live[0].why} '
+    if len(live) > 1 and live[-1].score < live[0].score:
+        out += f'Last I would put "{live[-1].option}" ({live[-1].score:+.2f}): {live[-1].why} '
+    if none:
+        out += f"No stance applies to: {'; '.join(none)}. "
+    return out
+
+
+def grounded_answer(bundle: ContextBundle, ranked: list[RankedOption] | None = None) -> dict:
+    """Speak from the stance that bears most directly on the question: say how it bears (supports /
+    warns against / sets a condition), name its id, add the next direct matches that bear as much,
+    and name a tension. Abstain when nothing matched or coverage < ``ABSTAIN_COVERAGE``.
+    With ``ranked`` options the answer opens with the pick and the last choice.
+    llm_confidence = directness: 0.15 + 0.75 × (share of question terms the lead stance covers),
+    halved when it is low-confidence; 0.1 on abstention."""
+    pre = _options_text(ranked) if ranked else ""
     direct = [n for n in bundle.nodes if n.direct]
-    if not direct:
-        return {"answer": "My profile holds no stance that speaks to this question, so I will not "
-                          "guess; ask the person, or rephrase in terms of what the result would show.",
-                "llm_confidence": 0.1,
-                "uncertainty_reasoning": "no stance matched the question's terms "
-                                         f"({', '.join(bundle.terms) or 'none'})"}
     terms = bundle.terms or bundle.expanded_terms
-    best = max(direct[:3], key=lambda n: (len(term_hits(terms, f"{n.content} {n.why}")), n.score))
+    if not direct or bundle.coverage < ABSTAIN_COVERAGE:
+        seen = ", ".join(bundle.terms) or "none"
+        why = ("no stance matched the question's terms" if not direct else
+               f"the stances found cover only {bundle.coverage:.0%} of the question's terms")
+        return {"answer": pre + "My profile holds no stance that speaks to this question, so I will not "
+                                "guess; ask the person, or rephrase in terms of what the result would show.",
+                "llm_confidence": 0.1,
+                "uncertainty_reasoning": f"abstained: {why} ({seen})"}
+    rel = {n.id: relevance(terms, f"{n.content} {n.why}") for n in direct}
+    ordered = sorted(direct, key=lambda n: (-rel[n.id], -n.score, n.id))
+    best = ordered[0]
     hits = term_hits(terms, f"{best.content} {best.why}")
     directness = len(hits) / len(terms) if terms else 0.0
     llm_conf = 0.15 + 0.75 * directness
     if best.low_confidence:
         llm_conf /= 2
     by_id = {n.id: n for n in bundle.nodes}
-    lead = [best] + [n for n in direct if n.id != best.id][:2]
+    lead = [best] + [n for n in ordered[1:] if rel[n.id] >= 0.5 * rel[best.id]][:2]
     parts = []
     for i, n in enumerate(lead):
-        opener = ("I'm less sure here, but " if n.low_confidence else
-                  "Where I stand: " if i == 0 else "And: ")
+        hedge = " (I'm less sure of this one)" if n.low_confidence else ""
         why = f", because {_lower_first(n.why.rstrip('.'))}" if n.why else ""
-        parts.append(f"{opener}{_lower_first(n.content.rstrip('.')) if opener != 'Where I stand: ' else n.content.rstrip('.')}{why}.")
+        opener = "On this, my closest stance" if i == 0 else "Also"
+        parts.append(f"{opener} [{n.id}] {_how(terms, n)}{hedge}: {n.content.rstrip('.')}{why}.")
     lead_ids = {n.id for n in lead}
     tensions = [e for e in bundle.edges if e.relation_type in ("challenges", "contradicts")
                 and (e.source_id in lead_ids or e.target_id in lead_ids)]
     for e in tensions[:1]:
         other = by_id[e.source_id if e.target_id in lead_ids else e.target_id]
-        parts.append(f"I hold that in tension with another conviction — {_lower_first(other.content.rstrip('.'))} "
+        parts.append(f"I hold that in tension with [{other.id}] — {_lower_first(other.content.rstrip('.'))} "
                      f"— and weigh the better-supported one ({max(other.confidence, best.confidence):.2f}) more.")
     missing = [t for t in bundle.terms if t not in
                {h for n in direct for h in term_hits(bundle.terms, f'{n.content} {n.why}')}]
@@ -117,7 +161,7 @@ def grounded_answer(bundle: ContextBundle) -> dict:
         reasons.append("the stances used are in tension (" + ", ".join(
             f"{e.source_id} {e.relation_type} {e.target_id}" for e in tensions[:3]) + ")")
     reasons.append("deterministic answer assembled from the stances, without an LLM")
-    return {"answer": " ".join(parts), "llm_confidence": round(min(llm_conf, 1.0), 4),
+    return {"answer": pre + " ".join(parts), "llm_confidence": round(min(llm_conf, 1.0), 4),
             "uncertainty_reasoning": "; ".join(reasons)}
 
 
@@ -129,7 +173,7 @@ def _lower_first(s: str) -> str:
 
 def _chain(profile: ProfileRecords, plan: Plan, llm: Any) -> list:
     gens = as_generators(llm, timeout_s=profile.config.llm_timeout_s)
-    return gens + [DeterministicGenerator(lambda _req: grounded_answer(plan.bundle))]
+    return gens + [DeterministicGenerator(lambda _req: grounded_answer(plan.bundle, plan.ranked))]
 
 
 def finalize(profile: ProfileRecords, plan: Plan, outcome, role: str, stream: str,
@@ -144,6 +188,9 @@ def finalize(profile: ProfileRecords, plan: Plan, outcome, role: str, stream: st
         why_low = ("graph confidence" if gconf <= v["llm_confidence"] else "LLM confidence")
         reasoning = (f"FLAGGED for review: confidence {conf:.2f} < {cfg.flag_threshold:.2f} "
                      f"(limited by {why_low}). " + reasoning)
+    ranked = plan.ranked
+    if ranked is not None and outcome.generator != "deterministic":
+        ranked = fuse(ranked, parse_llm_ranking(v.get("ranking"), plan.options))
     node_ids = [n.id for n in plan.bundle.nodes]
     seed_ids = [n.id for n in plan.bundle.nodes if n.direct]
     s = profile.store
@@ -169,20 +216,21 @@ def finalize(profile: ProfileRecords, plan: Plan, outcome, role: str, stream: st
         graph_confidence=gconf, confidence=conf, flagged=flagged, threshold=cfg.flag_threshold,
         uncertainty_reasoning=reasoning, node_ids=node_ids, seed_ids=seed_ids,
         generator=outcome.generator, attempts=outcome.attempts, distilled_sessions=distilled,
-        session_note=plan.note)
+        session_note=plan.note, ranked_options=ranked)
 
 
 def answer(profile: ProfileRecords, question: str, session_id: str | None, *, role: str = "",
-           stream: str = "", llm: Any = None) -> AnswerResult:
-    plan = prepare(profile, question, session_id)
+           stream: str = "", llm: Any = None, options: list[str] | None = None) -> AnswerResult:
+    plan = prepare(profile, question, session_id, options=options)
     distilled = expire_answer_sessions(profile)
     outcome = run_chain(_chain(profile, plan, llm), plan.request, parse_answer)
     return finalize(profile, plan, outcome, role, stream, distilled)
 
 
 async def answer_async(profile: ProfileRecords, question: str, session_id: str | None, *,
-                       role: str = "", stream: str = "", llm: Any = None) -> AnswerResult:
-    plan = prepare(profile, question, session_id)
+                       role: str = "", stream: str = "", llm: Any = None,
+                       options: list[str] | None = None) -> AnswerResult:
+    plan = prepare(profile, question, session_id, options=options)
     distilled = expire_answer_sessions(profile)
     outcome = await arun_chain(_chain(profile, plan, llm), plan.request, parse_answer)
     return finalize(profile, plan, outcome, role, stream, distilled)

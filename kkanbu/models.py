@@ -162,6 +162,21 @@ class ContextBundle(_Model):
     prompt: str
 
 
+class RankedOption(_Model):
+    """One of the caller's options, scored against the profile (kkanbu/options.py). ``score`` in
+    (−1, 1): above 0 the profile leans for it, below 0 against; ``abstained``: no stance applies."""
+
+    option: str
+    rank: int = 0
+    score: float
+    graph_score: float
+    llm_score: float | None = None
+    abstained: bool
+    supporting_ids: list[str] = Field(default_factory=list)
+    opposing_ids: list[str] = Field(default_factory=list)
+    why: str
+
+
 class AnswerResult(_Model):
     ledger_id: int
     profile: str
@@ -181,6 +196,8 @@ class AnswerResult(_Model):
     attempts: list[Attempt]
     distilled_sessions: list[str] = Field(default_factory=list)
     session_note: str = ""
+    #: the caller's options ranked best first (only when ``options`` were passed)
+    ranked_options: list[RankedOption] | None = None
 
 
 class GatekeeperVerdict(_Model):

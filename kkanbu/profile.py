@@ -30,20 +30,24 @@ class Profile(ProfileRecords):
         """Steps 1–2 of answering without generation: the ranked, rendered context bundle."""
         return retrieval.retrieve(self, V.question(question))
 
-    def answer_request(self, question: str, session_id: str | None = None) -> GenerationRequest:
+    def answer_request(self, question: str, session_id: str | None = None,
+                       options: list[str] | None = None) -> GenerationRequest:
         """The ``GenerationRequest`` ``answer`` would send (for a server that samples before the
         tool body runs: pass the reply back as ``llm=PresampledGenerator(text, request_digest)``)."""
-        return answering.prepare(self, question, session_id, dry=True).request
+        return answering.prepare(self, question, session_id, dry=True, options=options).request
 
     def answer(self, question: str, session_id: str | None = None, *, role: str = "",
-               stream: str = "", llm: Any = None) -> AnswerResult:
-        """``kkanbu_answer``: retrieve, assemble, generate, fuse, flag, record (see answering.py)."""
-        return answering.answer(self, question, session_id, role=role, stream=stream, llm=llm)
+               stream: str = "", llm: Any = None, options: list[str] | None = None) -> AnswerResult:
+        """``kkanbu_answer``: retrieve, assemble, generate, fuse, flag, record (see answering.py);
+        with ``options``, also rank them against the profile (see options.py)."""
+        return answering.answer(self, question, session_id, role=role, stream=stream, llm=llm,
+                                options=options)
 
     async def answer_async(self, question: str, session_id: str | None = None, *, role: str = "",
-                           stream: str = "", llm: Any = None) -> AnswerResult:
+                           stream: str = "", llm: Any = None,
+                           options: list[str] | None = None) -> AnswerResult:
         return await answering.answer_async(self, question, session_id, role=role, stream=stream,
-                                            llm=llm)
+                                            llm=llm, options=options)
 
     def curious_start(self, *, role: str = "operator", llm: Any = None) -> CuriousTurn:
         return curious.curious_start(self, role=role, llm=llm)

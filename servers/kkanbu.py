@@ -203,12 +203,13 @@ def build(config: ServerConfig) -> NodriftServer:
 
     # -- asking ------------------------------------------------------------------------------------
 
-    async def sample_answer(question: str, session_id: str | None, ctx: Context) -> Sample | None:
+    async def sample_answer(question: str, session_id: str | None, ctx: Context,
+                            options: list[str] | None = None) -> Sample | None:
         # Built before the tool body runs, so it works in both eras; None means "no sampling".
         if not _sampling_declared(ctx):
             return None
         try:
-            request = oracle.profile().answer_request(question, session_id)
+            request = oracle.profile().answer_request(question, session_id, options)
         except (KkanbuError, ToolError):
             return None  # the tool body raises the same error with its message
         messages = [types.SamplingMessage(role=m["role"], content=types.TextContent(type="text", text=m["content"]))
@@ -221,18 +222,23 @@ def build(config: ServerConfig) -> NodriftServer:
         question: Annotated[str, Field(min_length=1, description="the question, in plain words")],
         session_id: SessionId = None,
         stream: Annotated[str, Field(max_length=64, description="the research stream asking, for the ledger")] = "",
+        options: Annotated[list[str] | None, Field(
+            max_length=20, description="candidates you are choosing between (axes, designs, diagnostics, "
+                                       "search terms); returned ranked in ranked_options")] = None,
         llm: Annotated[types.CreateMessageResult | None, Resolve(sample_answer)] = None,
     ) -> AnswerResult:
-        """Answer in the person's voice from their taste graph, with a fused confidence and the nodes used."""
+        """Answer in the person's voice from their taste graph, with a fused confidence and the nodes used.
+        With options, also rank them: score, supporting / opposing node ids, why; abstains where no stance applies."""
         profile = oracle.profile()
         if llm is not None:
-            digest = profile.answer_request(question, session_id).digest()
+            digest = profile.answer_request(question, session_id, options).digest()
             text = llm.content.text if isinstance(llm.content, types.TextContent) else None
             generator = PresampledGenerator(text, request_digest=digest,
                                             reason_if_missing="the client's sampling reply carried no text")
         else:
             generator = PresampledGenerator(None, reason_if_missing="the client declared no sampling capability")
-        return await profile.answer_async(question, session_id, role=caller_role(), stream=stream, llm=generator)
+        return await profile.answer_async(question, session_id, role=caller_role(), stream=stream, llm=generator,
+                                          options=options)
 
     # -- reading -----------------------------------------------------------------------------------
 

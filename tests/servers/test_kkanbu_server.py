@@ -67,6 +67,46 @@ async def test_without_sampling_the_grounded_answerer_speaks(lab, era):
     assert any("sampling" in a["error"] for a in answer["attempts"] if a.get("error"))
 
 
+AXES = ["learning-rate sweep", "training density: a single density evaluated on a density sweep",
+        "quantum gravity near black holes"]
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_answer_ranks_options_without_an_llm(lab, era):
+    await load_example(lab)
+    async with Client(server(lab, "brainstormer").mcp, mode=era) as c:
+        result = await c.call_tool("kkanbu_answer", {"question": "Which axis should the batch test?",
+                                                     "options": AXES})
+    assert not result.is_error, result.content[0].text
+    answer = result.structured_content
+    ranked = answer["ranked_options"]
+    assert [o["option"] for o in ranked] == [AXES[1], AXES[2], AXES[0]]
+    assert ranked[1]["abstained"] and ranked[2]["score"] < 0 and "o-tuned-fragile" in ranked[2]["opposing_ids"]
+    assert answer["generator"] == "deterministic" and AXES[1] in answer["answer"]
+
+
+@pytest.mark.parametrize("era", ERAS)
+async def test_a_sampled_ranking_is_fused_with_the_graphs(lab, era):
+    await load_example(lab)
+    seen = []
+    reply = json.dumps({"answer": "Density first.", "llm_confidence": 0.8, "uncertainty_reasoning": "",
+                        "ranking": [AXES[1], AXES[0]]})
+    async with Client(server(lab, "brainstormer").mcp, mode=era, sampling_callback=sampler(reply, seen)) as c:
+        answer = (await c.call_tool("kkanbu_answer", {"question": "Which axis?",
+                                                      "options": AXES[:2]})).structured_content
+    assert answer["generator"] == "mcp_sampling"  # the digest covered the options, so the reply was taken
+    assert "# Options to rank" in seen[0].messages[-1].content.text
+    top, last = answer["ranked_options"]
+    assert top["option"] == AXES[1] and top["llm_score"] == 1.0 and last["llm_score"] == -1.0
+
+
+async def test_too_many_options_is_a_clear_error(lab):
+    await load_example(lab)
+    async with Client(server(lab).mcp) as c:
+        result = await c.call_tool("kkanbu_answer", {"question": "Which?", "options": [f"o{i}" for i in range(21)]})
+    assert result.is_error and "20" in result.content[0].text
+
+
 @pytest.mark.parametrize("era", ERAS)
 async def test_a_sampling_reply_that_is_not_json_falls_back_and_is_recorded(lab, era):
     await load_example(lab)
