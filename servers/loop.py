@@ -144,10 +144,10 @@ class Loop:
     def say(self, text: str) -> None:
         self.cfg.say(f"[loop {time.strftime('%H:%M:%S')}] {text}")
 
-    async def ask_kkanbu(self, agent: Agent, question: str) -> dict | None:
+    async def ask_kkanbu(self, agent: Agent, question: str, **extra) -> dict | None:
         if not self.kkanbu:
             return None
-        answer = await agent.call("kkanbu", "kkanbu_answer", question=question, stream=self.cfg.stream)
+        answer = await agent.call("kkanbu", "kkanbu_answer", question=question, stream=self.cfg.stream, **extra)
         self.record.consults.append(answer["ledger_id"])
         self.say(f"{agent.role} consulted kkanbu (ledger {answer['ledger_id']}, confidence "
                  f"{answer['confidence']:.2f}{', flagged' if answer['flagged'] else ''})")
@@ -235,8 +235,9 @@ class Loop:
         listing = "; ".join(f"{k} -> {v} ({why})" for k, v, why in candidates)
         advice = await self.ask_kkanbu(agents["brainstormer"], (
             f"Context: synthesis note {note['note_id']}; open question: {open_question or 'none'}. Which single "
-            f"change is most worth testing next for generalisation across density, and why? Candidates: {listing}"))
-        axis = next((a for a in candidates if advice and a[0].split(".")[-1] in advice["answer"]), candidates[0])
+            f"change is most worth testing next for generalisation across density, and why? Candidates: {listing}"),
+            options=[axis_option(a) for a in candidates])
+        axis = pick_axis(candidates, advice)
         text = advice["answer"] if advice else f"Test {axis[0]} -> {axis[1]}: {axis[2]}."
         proposal = await agents["brainstormer"].call("cardstore", "proposal_write", stream=stream, proposal={
             "text": text, "consult_id": f"kkanbu-{advice['ledger_id']}" if advice else None,
@@ -360,6 +361,23 @@ class Loop:
             if card.get("design"):
                 tried.add(card["design"]["axis"]["name"])
         return tried
+
+
+def axis_option(axis: tuple[str, Any, str]) -> str:
+    """The option kkanbu ranks for a candidate axis: the change itself, not its sales pitch (the
+    pitch's words would match stances about the pitch, not about the change)."""
+    return f"{axis[0]} -> {json.dumps(axis[1])}"
+
+
+def pick_axis(candidates: list[tuple[str, Any, str]], advice: dict | None) -> tuple[str, Any, str]:
+    """kkanbu's top-ranked candidate: the best one the profile supports, else the first no stance
+    applies to (no evidence beats evidence against), else the least opposed; without a ranking, the
+    first candidate."""
+    ranked = (advice or {}).get("ranked_options") or []
+    by_option = {axis_option(a): a for a in candidates}
+    picks = ([r for r in ranked if not r["abstained"] and r["score"] > 0]
+             + [r for r in ranked if r["abstained"]] + ranked)
+    return next((by_option[r["option"]] for r in picks if r["option"] in by_option), candidates[0])
 
 
 def compact(value: Any, depth: int = 0) -> Any:

@@ -100,3 +100,11 @@ def test_a_question_no_stance_covers_abstains(example, question):
     r = example.answer(question)
     assert r.answer.startswith("My profile holds no stance that speaks to this question")
     assert r.flagged and "abstained" in r.uncertainty_reasoning and "[" not in r.answer
+
+
+def test_a_frozen_snapshot_ranks_options_without_writing_the_profile(example, state_of):
+    frozen = example.store.open_snapshot(example.freeze().hash)
+    before = state_of(frozen)
+    r = frozen.answer("Which axis?", options=AXES)
+    assert r.snapshot_hash and r.ranked_options[0].option == AXES[1]
+    assert state_of(frozen) == before  # reads and the ledger only
