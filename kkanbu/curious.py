@@ -3,13 +3,19 @@
 * ``find_gaps`` ranks what the graph lacks: missing or thin load-bearing types, unexplored tensions
   (a challenges / contradicts edge that no third node refines), nodes without a why, low-confidence
   nodes, isolated nodes. Gaps explored by earlier interviews rank lower.
-* Each turn asks ONE question: turn 1 at value depth, turn 2 at identity depth, later turns at
-  formative depth, drilling into the same thread.
-* The ``gatekeeper`` rejects a question before it is asked when it is about surface preferences
-  (tools, editors, formats, ...), is not a single question, or has no depth; every rejection is
-  recorded with its reason. The deterministic question templates always pass it.
-* After ``curious_depth`` replies (or ``finish=True``) the thread is distilled into *pending* nodes
-  and edges; nothing enters the graph until ``ratify``.
+* Each turn asks ONE question, drilling into the same thread. Its depth follows the paper's levels
+  (value -> identity -> formative) gated by what the person's replies contain, not by the turn
+  number: ``reply_level`` reads the deepest level a reply reaches (a bare preference, a value or
+  belief, who they are as a researcher, an experience that shaped it) and the next question probes
+  one level below the deepest reached so far. Each move is recorded with the cue that caused it.
+* The ``gatekeeper`` rejects a question before it is asked when it is operational or factual
+  (batch sizes, versions, schedules, numbers, "what X do you use"), about surface preferences
+  (tools, editors, formats, ...), is not a single question, or probes no stance; every rejection is
+  recorded with its reason. The deterministic question templates always pass it and cite the node
+  they probe by id.
+* Once a reply reaches formative depth, after ``curious_depth`` replies, or on ``finish=True`` the
+  thread is distilled into *pending* stances whose why quotes the person's replies; nothing enters
+  the graph until ``ratify``.
 """
 
 from __future__ import annotations
@@ -35,27 +41,91 @@ SURFACE_CUES = ("editor", "ide", "vim", "emacs", "vscode", "vs code", "pycharm",
                 "git", "github", "terminal", "shell", "operating system", "laptop", "plot style",
                 "colour scheme", "color scheme", "dark mode", "programming language", "python or",
                 "naming convention", "docstring", "slack", "email")
-DEPTH_CUES = ("why", "what", "how", "matter", "believe", "value", "worth", "trust", "count",
-              "mean", "become", "researcher", "where did", "first", "experience", "hope", "real",
-              "wrong", "give up", "convince", "true")
+# Operational / factual: settings, versions, schedules and quantities have an answer to look up,
+# not a stance to learn. Each pattern names what it caught so the rejection explains itself.
+OPERATIONAL = (
+    (r"\bbatch[ -]?sizes?\b", "a batch size"),
+    (r"\blearning[ -]rates?\b(?!.*\bwhy\b)", "a learning-rate setting"),
+    (r"\bhyper-?parameter (values?|settings?)\b", "hyperparameter values"),
+    (r"\bversions?\b|\bv\d+(\.\d+)+\b", "a version"),
+    (r"\bschedul(e|es|ed|ing)\b|\bdeadlines?\b|\bwhat time\b|\bwhich day\b|\bwhen do you (\w+ )?"
+     r"(run|start|launch|submit|meet|work)\b", "a schedule"),
+    (r"\bhow (many|much|long|often)\b|\bnumber of\b|\bwhat (value|number|seed|size|percentage)\b",
+     "a number"),
+    (r"\b(what|which) (\w+ ){1,3}do you (usually |normally |typically |tend to )?(use|run|pick|set"
+     r"|choose|install)\b", "which thing they use"),
+    (r"\b(gpus?|cluster|budget|compute hours|seeds? do you)\b", "resources or settings"),
+)
+# A taste question probes a stance: why it is held, what it is worth, who it makes them, where it
+# came from. Bare "what"/"how" questions are usually factual, so they do not count.
+DEPTH_CUES = ("why", "matter", "believe", "value", "worth", "trust", "count as", "counts as",
+              "mean", "become", "researcher", "where did", "come from", "first", "experience",
+              "shaped", "hope", "real", "wrong", "give up", "convince", "true", "care", "weigh",
+              "judge", "reason", "pull apart", "wins for you", "connect")
 
 
 def gatekeeper(question: str) -> str | None:
-    """None when the question may be asked, else the reason it is rejected."""
+    """None when the question may be asked, else the reason it is rejected (said so that the
+    asker can rewrite it)."""
     q = question.strip()
-    low = " " + re.sub(r"[^a-z ]", " ", q.lower()) + " "
+    # Quoted stances and [node ids] are the person's own words, not what is being asked.
+    asked = re.sub(r"“[^”]*”|\[[^\]]*\]", " ", q)
+    low = " " + re.sub(r"[^a-z0-9. ]", " ", asked.lower()) + " "
     for cue in SURFACE_CUES:
         if f" {cue} " in low:
-            return f"surface preference, not research taste (mentions {cue!r})"
+            return (f"surface preference, not research taste (mentions {cue!r}); ask why they hold "
+                    "a stance, not which thing they pick")
+    for pat, what in OPERATIONAL:
+        m = re.search(pat, low)
+        if m:
+            return (f"operational or factual question (asks for {what}: {m.group(0).strip()!r}); "
+                    "ask what they value or believe about it, and why")
     if "?" not in q:
-        return "not a question"
+        return "not a question; ask one question ending in '?'"
     if q.count("?") > 2:
         return "asks several questions; ask one"
     if len(q) > 500:
         return f"too long ({len(q)} characters > 500)"
     if not any(c in low for c in DEPTH_CUES):
-        return "no value, identity or formative depth (a factual or yes/no question)"
+        return ("no value, identity or formative depth (a factual or yes/no question); ask why they "
+                "hold a stance, who it makes them as a researcher, or where it came from")
     return None
+
+
+# --- depth -----------------------------------------------------------------------------------------
+# What a reply reaches, shallowest first; ``reply_level`` keeps the deepest that matches. Cues are
+# first-person so that a reply quoting others does not count.
+LEVELS = ("preference", "value", "identity", "formative")
+LEVEL_CUES: dict[str, tuple[str, ...]] = {
+    "preference": (r"\bi (prefer|like|usually|tend to|normally|pick|go with|use)\b",),
+    "value": (r"\bi (trust|distrust|believe|value|care|think|doubt|refuse|insist|hold)\b",
+              r"\b(matters?|worth|real result|counts? as|should|must|never|only .* if)\b",
+              r"\bbecause\b"),
+    "identity": (r"\bi('m| am| want to be| see myself| try to be| became| have become)\b",
+                 r"\b(someone who|the kind of (researcher|scientist)|as a (researcher|scientist)"
+                 r"|who i am|my identity)\b"),
+    "formative": (r"\b(i (once|remember|learned|learnt|saw|watched|lost|spent|was|had)|years ago"
+                  r"|early (result|paper|project|on)|my first|taught me|since then|that is when"
+                  r"|that's when|ever since|happened|evaporated|burned|burnt)\b",),
+}
+
+
+def reply_level(reply: str) -> tuple[str | None, str]:
+    """The deepest level the reply reaches and the cue that showed it (``(None, "")`` when none)."""
+    low = reply.lower().replace("\u2019", "'")
+    for level in reversed(LEVELS):
+        for pat in LEVEL_CUES[level]:
+            m = re.search(pat, low)
+            if m:
+                return level, m.group(0)
+    return None, ""
+
+
+def next_depth(reached: str | None) -> str:
+    """The question probes the level under the deepest one reached: a bare preference (or nothing)
+    still needs its value, a value its identity, an identity its formative origin."""
+    i = LEVELS.index(reached) if reached else 0
+    return DEPTHS[min(max(i, 0), 2)]
 
 
 # --- gaps ------------------------------------------------------------------------------------------
@@ -114,20 +184,41 @@ def _past_states(profile: ProfileRecords) -> list[dict]:
 
 
 # --- questions -------------------------------------------------------------------------------------
-def template_question(profile: ProfileRecords, gap: Gap, depth: str, last_reply: str = "") -> str:
-    def c(i: int = 0) -> str:
-        return profile.node(gap.node_ids[i]).content.rstrip(".")
+def probed_node(profile: ProfileRecords, gap: Gap) -> Node | None:
+    """The node a question about ``gap`` probes: the gap's first node, else (a thin type) the
+    most confident node of that type; None for an empty profile or a missing type."""
+    if gap.node_ids:
+        return profile.node(gap.node_ids[0])
+    if gap.kind == "thin_type" and gap.node_type:
+        same = [n for n in profile.nodes(status="active") if n.node_type == gap.node_type]
+        return min(same, key=lambda n: (-n.confidence, n.id)) if same else None
+    return None
 
+
+def template_question(profile: ProfileRecords, gap: Gap, depth: str, last_reply: str = "") -> str:
+    """A grounded question: it quotes the node it probes with its id (``[id]``) so the person and
+    the records see what is being asked about."""
+    def c(i: int = 0) -> str:
+        n = profile.node(gap.node_ids[i])
+        return f"“{n.content.rstrip('.')}” [{n.id}]"
+
+    probed = probed_node(profile, gap)
+    about = f" (about {probed.id})" if probed else ""
     if depth == "identity":
         gist = _gist(last_reply)
-        return (f"You said: “{gist}”. What does holding that say about the kind of researcher "
+        return (f"You said: “{gist}”{about}. What does holding that say about the kind of researcher "
                 "you are trying to be?")
+    if depth == "value" and last_reply:
+        # The reply named a preference (or nothing): ask for the value underneath it.
+        return (f"You said: “{_gist(last_reply)}”{about}. Why does that matter to you — what do you "
+                "believe a result loses without it?")
     if depth == "formative":
-        return ("Where did that come from — what experience or result first made you believe it, "
-                "and what would it take to convince you otherwise?")
+        return (f"Where did that come from{about} — what experience or result first made you "
+                "believe it, and what would it take to convince you otherwise?")
     if gap.kind in ("empty_profile", "missing_type", "thin_type"):
         t = gap.node_type or "value"
-        return {
+        lead = (f"Beside “{probed.content.rstrip('.')}” [{probed.id}]: " if probed else "")
+        return lead + {
             "value": "What has to be true of a research result before you believe it is real, "
                      "and why does that matter to you?",
             "reasoning": "When you judge that one experiment is worth more than another, how do you "
@@ -136,14 +227,14 @@ def template_question(profile: ProfileRecords, gap: Gap, depth: str, last_reply:
                        "you trust that habit?",
         }.get(t, "What do you value most in a piece of research, and why?")
     if gap.kind == "tension":
-        return (f"You hold both “{c(0)}” and “{c(1)}”. When the two pull apart, which wins for you, "
+        return (f"You hold both {c(0)} and {c(1)}. When the two pull apart, which wins for you, "
                 "and why?")
     if gap.kind == "no_why":
-        return f"You hold that “{c()}”. Why does that matter to you — what goes wrong when it is ignored?"
+        return f"You hold that {c()}. Why does that matter to you — what goes wrong when it is ignored?"
     if gap.kind == "low_confidence":
-        return (f"You hold “{c()}” only tentatively. What would have to be true for you to hold it "
+        return (f"You hold {c()} only tentatively. What would have to be true for you to hold it "
                 "firmly, or to give it up?")
-    return f"How does “{c()}” connect to the rest of what you believe makes research good, and why?"
+    return f"How does {c()} connect to the rest of what you believe makes research good, and why?"
 
 
 def _gist(text: str, n: int = 160) -> str:
@@ -214,19 +305,47 @@ def _ask(profile: ProfileRecords, gap: Gap, depth: str, thread: list[dict], llm:
 
 
 # --- the interview ---------------------------------------------------------------------------------
+def _turn(profile: ProfileRecords, session_id: str, turn: int, state: dict, gap: Gap, **kw: Any
+          ) -> CuriousTurn:
+    return CuriousTurn(session_id=session_id, profile=profile.name, turn=turn, gap=gap,
+                       reached=state.get("reached"), depth_log=state.get("depth_log", []), **kw)
+
+
 def curious_start(profile: ProfileRecords, role: str = "operator", llm: Any = None) -> CuriousTurn:
     profile.require_writable("curious_start")
     gap = find_gaps(profile)[0]
     out, rejected = _ask(profile, gap, "value", [], llm)
     q = out.value["question"]
-    state = {"gap": gap.model_dump(), "gap_key": _gap_key(gap), "turn": 0}
+    probed = probed_node(profile, gap)
+    state = {"gap": gap.model_dump(), "gap_key": _gap_key(gap), "turn": 0, "reached": None,
+             "depth": "value", "depth_log": []}
     with profile.store.tx():
         sess = profile.start_session("curious", role=role, state=state)
         profile.append_turns(sess.id, [("kkanbu", q, {"depth": "value", "generator": out.generator,
+                                                       "probes": probed.id if probed else None,
                                                        "rejected": [r.model_dump() for r in rejected]})])
-    return CuriousTurn(session_id=sess.id, profile=profile.name, turn=0, depth="value", gap=gap,
-                       question=q, done=False, rejected_questions=rejected, generator=out.generator,
-                       attempts=out.attempts)
+    return _turn(profile, sess.id, 0, state, gap, depth="value", question=q, done=False,
+                 rejected_questions=rejected, generator=out.generator, attempts=out.attempts)
+
+
+def _advance(state: dict, turn: int, reply: str) -> dict:
+    """The state after ``reply``: the deepest level reached only grows, and every turn logs why the
+    depth moved (or stayed)."""
+    level, cue = reply_level(reply)
+    before = state.get("reached")
+    deeper = level is not None and (before is None or LEVELS.index(level) > LEVELS.index(before))
+    reached = level if deeper else before
+    depth = next_depth(reached)
+    if deeper:
+        why = f"the reply reached {level} ({cue!r}); next question probes {depth}"
+    elif level:
+        why = f"the reply stayed at {level} ({cue!r}), not past {before}; depth stays {depth}"
+    else:
+        why = f"the reply states no preference, value, identity or experience; depth stays {depth}"
+    log = [*state.get("depth_log", []), {"turn": turn, "level": level, "cue": cue,
+                                         "from": state.get("depth", "value"), "to": depth,
+                                         "why": why}]
+    return {**state, "turn": turn, "reached": reached, "depth": depth, "depth_log": log}
 
 
 def curious_reply(profile: ProfileRecords, session_id: str, reply: str, finish: bool = False,
@@ -237,30 +356,33 @@ def curious_reply(profile: ProfileRecords, session_id: str, reply: str, finish: 
     if sess.status != "open":
         raise InvalidInputError(f"curious session {session_id!r} is {sess.status}; start a new "
                                 "interview with curious_start()")
-    state = profile.session_state(session_id)
-    gap = Gap(**state["gap"])
-    turn = state["turn"] + 1
-    thread = profile.session_turns(session_id) + [{"speaker": "person", "content": reply, "detail": {}}]
-    if finish or turn >= profile.config.curious_depth:
+    old = profile.session_state(session_id)
+    gap = Gap(**old["gap"])
+    state = _advance(old, old["turn"] + 1, reply)
+    turn = state["turn"]
+    said = {"level": state["depth_log"][-1]["level"], "cue": state["depth_log"][-1]["cue"]}
+    thread = profile.session_turns(session_id) + [{"speaker": "person", "content": reply,
+                                                   "detail": said}]
+    # Formative is the deepest level: once a reply reaches it the thread has its origin.
+    if finish or state["reached"] == "formative" or turn >= profile.config.curious_depth:
         props = distill_interview(profile, session_id, gap, thread, llm)
         with profile.store.tx():
-            profile.append_turns(session_id, [("person", reply, {})], {**state, "turn": turn},
-                                  status="distilled")
-        return CuriousTurn(session_id=session_id, profile=profile.name, turn=turn, depth=None, gap=gap,
-                           question=None, done=True, proposals=props.nodes,
-                           proposal_edges=props.edges, generator=props.generator,
-                           attempts=props.attempts)
-    depth = DEPTHS[min(turn, 2)]
+            profile.append_turns(session_id, [("person", reply, said)], state, status="distilled")
+        return _turn(profile, session_id, turn, state, gap, depth=None, question=None, done=True,
+                     proposals=props.nodes, proposal_edges=props.edges, generator=props.generator,
+                     attempts=props.attempts)
+    depth = state["depth"]
     out, rejected = _ask(profile, gap, depth, thread, llm)
     q = out.value["question"]
+    probed = probed_node(profile, gap)
     with profile.store.tx():
-        profile.append_turns(session_id, [("person", reply, {}),
+        profile.append_turns(session_id, [("person", reply, said),
                                            ("kkanbu", q, {"depth": depth, "generator": out.generator,
+                                                          "probes": probed.id if probed else None,
                                                           "rejected": [r.model_dump() for r in rejected]})],
-                              {**state, "turn": turn})
-    return CuriousTurn(session_id=session_id, profile=profile.name, turn=turn, depth=depth, gap=gap,
-                       question=q, done=False, rejected_questions=rejected, generator=out.generator,
-                       attempts=out.attempts)
+                              state)
+    return _turn(profile, session_id, turn, state, gap, depth=depth, question=q, done=False,
+                 rejected_questions=rejected, generator=out.generator, attempts=out.attempts)
 
 
 # --- distillation ----------------------------------------------------------------------------------
@@ -341,30 +463,45 @@ DISTILL_SYSTEM = (
     '"target": "#0", "relation_type": "supports"}]}')
 
 
+def _stance_and_why(rep: str) -> tuple[str, str]:
+    """The reply's first sentence is the stance; its why is the rest of the reply, or the clause
+    after 'because' / 'since' / 'so that'."""
+    sents = sentences(rep) or [rep]
+    content, why = sents[0], " ".join(sents[1:])
+    m = re.search(r"\b(because|since|so that)\b(.*)", content, re.I)
+    if not why and m and len(m.group(2).strip()) > 10:
+        why = m.group(2).strip().rstrip(".")
+        content = content[: m.start()].rstrip(" ,;")
+    return content, why
+
+
 def deterministic_distill(gap: Gap, thread: list[dict]) -> dict:
-    """One pending node per reply: the first sentence is the stance, the rest (or a 'because'
-    clause) its why. Depth sets the type (value → gap type, identity → value, formative →
-    reasoning); habit cues make a pattern. Deeper nodes support the shallower one; the first node
-    refines (tension) or supports the gap's nodes."""
-    replies = [t["content"] for t in thread if t["speaker"] == "person"]
+    """One pending stance per reply, in the person's words. Its why is the reply's own reason, else
+    a quote of the deeper reply that grounds it (the identity or formative answer), else the
+    reply itself. The level the reply reached sets the type (preference → preference, value → the
+    gap's type, identity → value, formative → reasoning); habit cues make a pattern. Deeper
+    stances support the shallower one; the first refines (tension) or supports the gap's nodes."""
+    replies = [(t["content"], reply_level(t["content"])[0])
+               for t in thread if t["speaker"] == "person"]
     nodes, edges = [], []
-    for i, rep in enumerate(replies):
-        sents = sentences(rep) or [rep]
-        content, why = sents[0], " ".join(sents[1:])
-        m = re.search(r"\b(because|since|so that)\b(.*)", content, re.I)
-        if not why and m and len(m.group(2).strip()) > 10:
-            why = m.group(2).strip().rstrip(".")
-            content = content[: m.start()].rstrip(" ,;")
-        nt = [gap.node_type or "value", "value", "reasoning"][min(i, 2)]
-        if gap.kind in ("no_why", "low_confidence", "isolated", "tension") and i == 0:
+    for i, (rep, level) in enumerate(replies):
+        content, why = _stance_and_why(rep)
+        if not why and i + 1 < len(replies):
+            why = f"as I put it when asked to go deeper: “{_gist(replies[i + 1][0], 300)}”"
+        if not why:
+            why = f"in my words: “{_gist(rep, 300)}”"
+        nt = {"preference": "preference", "identity": "value",
+              "formative": "reasoning"}.get(level or "", gap.node_type or "value")
+        if gap.kind in ("no_why", "low_confidence", "isolated", "tension") and i == 0 \
+                and level != "preference":
             nt = "reasoning"
-        if re.search(r"\b(whenever|usually|always|habit|i tend to|every time)\b", rep, re.I):
+        if re.search(r"\b(whenever|habit|i tend to|every time)\b", rep, re.I):
             nt = "pattern"
         nodes.append({"content": content[: V.MAX_CONTENT_CHARS], "why": why[: V.MAX_WHY_CHARS],
                       "node_type": nt if nt in V.NODE_TYPES else "value", "confidence": 0.7})
         if i:
             edges.append({"source": f"#{i}", "target": f"#{i - 1}", "relation_type": "supports",
-                          "weight": 0.8, "context": f"{DEPTHS[min(i, 2)]}-depth answer grounding "
+                          "weight": 0.8, "context": f"{level or 'follow-up'} answer grounding "
                                                     "the one before"})
     rel = "refines" if gap.kind == "tension" else "supports"
     for nid in gap.node_ids:

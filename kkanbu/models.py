@@ -204,6 +204,10 @@ class CuriousTurn(_Model):
     profile: str
     turn: int
     depth: Literal["value", "identity", "formative"] | None
+    #: the deepest level the person's replies reached so far (None before any stance is stated)
+    reached: Literal["preference", "value", "identity", "formative"] | None = None
+    #: per reply: the level it reached, the cue that showed it, and why the depth moved or stayed
+    depth_log: list[dict] = Field(default_factory=list)
     gap: Gap
     question: str | None
     done: bool

@@ -142,3 +142,75 @@ def test_session_continuity_and_expiry_distillation(example, clock):
     pend = example.status().pending_nodes
     assert len(pend) == 1 and pend[0].node_type == "observation"
     assert pend[0].source == f"kkanbu_answer_session:{sid}"
+
+
+# --- depth gated by the replies, operational questions refused, grounded distillation -------------
+@pytest.mark.parametrize("q, caught", [
+    ("What batch size do you usually use?", "batch size"),
+    ("Which Python version are you on?", "version"),
+    ("When do you usually run your sweeps?", "schedule"),
+    ("How many seeds do you run per config?", "number"),
+    ("What optimizer do you usually use?", "which thing they use"),
+])
+def test_gatekeeper_refuses_operational_questions_with_a_reason(q, caught):
+    reason = gatekeeper(q)
+    assert reason and reason.startswith("operational or factual") and caught in reason
+    assert "ask what they value" in reason  # says what to ask instead
+
+
+@pytest.mark.parametrize("q", [
+    "Why do you distrust results that only hold at one density?",
+    "What would convince you that a tuned baseline is a real result?",
+    # a quoted stance may mention numbers or settings: only the asking part is judged
+    "You hold that “Batch size 4096 hides instability” [p-x]. Why does that matter to you?",
+])
+def test_gatekeeper_passes_taste_questions(q):
+    assert gatekeeper(q) is None
+
+
+def test_templates_cite_the_node_they_probe(example):
+    t = example.curious_start()
+    assert t.gap.node_ids and all(f"[{nid}]" in t.question for nid in t.gap.node_ids)
+    t1 = example.curious_reply(t.session_id, "I trust the observation more.")
+    assert f"(about {t.gap.node_ids[0]})" in t1.question and gatekeeper(t1.question) is None
+
+
+def test_depth_stays_at_value_while_replies_are_only_preferences(example):
+    t = example.curious_start()
+    t1 = example.curious_reply(t.session_id, "I prefer short runs over long ones.")
+    assert (t1.depth, t1.reached) == ("value", "preference") and not t1.done
+    assert "Why does that matter" in t1.question and "I prefer short runs" in t1.question
+    assert t1.depth_log[-1]["cue"] == "i prefer" and "probes value" in t1.depth_log[-1]["why"]
+    # turn 2, yet an identity reply: the depth follows the content, not the turn number
+    t2 = example.curious_reply(t.session_id, "I'm someone who would rather explain one run "
+                                             "than report ten.")
+    assert (t2.depth, t2.reached) == ("formative", "identity")
+    assert "reached identity" in t2.depth_log[-1]["why"]
+    detail = [x["detail"] for x in example.session_turns(t.session_id) if x["speaker"] == "person"]
+    assert [d["level"] for d in detail] == ["preference", "identity"]  # recorded in the session
+
+
+def test_depth_moves_with_value_then_ends_at_formative(example):
+    t = example.curious_start()
+    t1 = example.curious_reply(t.session_id, "Nothing much to add.")
+    assert (t1.depth, t1.reached) == ("value", None) and "no preference" in t1.depth_log[-1]["why"]
+    t = example.curious_start()
+    t1 = example.curious_reply(t.session_id, "I trust a result only when it survives a density "
+                                             "it never saw.")
+    assert (t1.depth, t1.reached) == ("identity", "value") and "kind of researcher" in t1.question
+    # a formative reply ends the thread at turn 2 (before curious_depth = 3 replies)
+    t2 = example.curious_reply(t.session_id, "I once watched a tuned gain vanish on a fresh seed.")
+    assert t2.done and t2.turn == 2 and t2.reached == "formative"
+
+
+def test_distilled_stance_is_pending_and_carries_the_replys_why(example):
+    t = example.curious_start()
+    example.curious_reply(t.session_id, "I trust a result only when it survives a density it "
+                                        "never saw.")
+    done = example.curious_reply(t.session_id, "I once watched a tuned gain vanish on a fresh seed.")
+    first, second = done.proposals
+    assert first.content == "I trust a result only when it survives a density it never saw."
+    assert "I once watched a tuned gain vanish on a fresh seed" in first.why  # grounded in the reply
+    assert second.node_type == "reasoning" and "tuned gain vanish" in second.why
+    assert all(n.status == "pending" for n in done.proposals)
+    assert not {n.id for n in done.proposals} & set(example.graph().nodes)
