@@ -7,7 +7,7 @@
   (value -> identity -> formative) gated by what the person's replies contain, not by the turn
   number: ``reply_level`` reads the deepest level a reply reaches (a bare preference, a value or
   belief, who they are as a researcher, an experience that shaped it) and the next question probes
-  one level below the deepest reached so far. Each move is recorded with the cue that caused it.
+  the level past the deepest reached so far. Each move is recorded with the cue that caused it.
 * The ``gatekeeper`` rejects a question before it is asked when it is operational or factual
   (batch sizes, versions, schedules, numbers, "what X do you use"), about surface preferences
   (tools, editors, formats, ...), is not a single question, or probes no stance; every rejection is
@@ -93,18 +93,20 @@ def gatekeeper(question: str) -> str | None:
 
 
 # --- depth -----------------------------------------------------------------------------------------
-# What a reply reaches, shallowest first; ``reply_level`` keeps the deepest that matches. Cues are
-# first-person so that a reply quoting others does not count.
+# What a reply reaches, shallowest first; ``reply_level`` keeps the deepest that matches. Word cues
+# keep it deterministic and explainable: the matched cue is logged as the reason for each move.
 LEVELS = ("preference", "value", "identity", "formative")
 LEVEL_CUES: dict[str, tuple[str, ...]] = {
     "preference": (r"\bi (prefer|like|usually|tend to|normally|pick|go with|use)\b",),
     "value": (r"\bi (trust|distrust|believe|value|care|think|doubt|refuse|insist|hold)\b",
               r"\b(matters?|worth|real result|counts? as|should|must|never|only .* if)\b",
               r"\bbecause\b"),
-    "identity": (r"\bi('m| am| want to be| see myself| try to be| became| have become)\b",
+    # "I'm not sure" is no identity: "I am" counts only before what one is.
+    "identity": (r"\bi('m| am) (a|an|the kind|someone|not the kind)\b",
+                 r"\bi (want to be|see myself|try to be|became|have become)\b",
                  r"\b(someone who|the kind of (researcher|scientist)|as a (researcher|scientist)"
                  r"|who i am|my identity)\b"),
-    "formative": (r"\b(i (once|remember|learned|learnt|saw|watched|lost|spent|was|had)|years ago"
+    "formative": (r"\b(i (once|remember|learned|learnt|saw|watched|lost|spent)|when i was|years ago"
                   r"|early (result|paper|project|on)|my first|taught me|since then|that is when"
                   r"|that's when|ever since|happened|evaporated|burned|burnt)\b",),
 }
@@ -122,10 +124,9 @@ def reply_level(reply: str) -> tuple[str | None, str]:
 
 
 def next_depth(reached: str | None) -> str:
-    """The question probes the level under the deepest one reached: a bare preference (or nothing)
-    still needs its value, a value its identity, an identity its formative origin."""
-    i = LEVELS.index(reached) if reached else 0
-    return DEPTHS[min(max(i, 0), 2)]
+    """The question probes the level past the deepest one reached: a bare preference (or nothing)
+    still needs its value, a value its identity, an identity (or an origin) its formative origin."""
+    return DEPTHS[min(LEVELS.index(reached) if reached else 0, 2)]
 
 
 # --- gaps ------------------------------------------------------------------------------------------
@@ -254,7 +255,9 @@ def _graph_summary(profile: ProfileRecords, limit: int = 30) -> str:
 
 def _question_request(profile: ProfileRecords, gap: Gap, depth: str, thread: list[dict]) -> GenerationRequest:
     system = ("You interview a researcher to learn their research taste (values, what counts as a "
-              "real result, how they reason), never their tools, editors or formats. Ask exactly ONE "
+              "real result, how they reason), never their tools, editors or formats, and never "
+              "operational or factual matters (settings such as batch sizes, versions, schedules, "
+              "numbers, which X they use): those questions are refused. Ask exactly ONE "
               f"question at {depth} depth"
               + (" (what they value and why)" if depth == "value" else
                  " (what the stance says about who they are as a researcher)" if depth == "identity"
