@@ -351,23 +351,45 @@ def _advance(state: dict, turn: int, reply: str) -> dict:
     return {**state, "turn": turn, "reached": reached, "depth": depth, "depth_log": log}
 
 
-def curious_reply(profile: ProfileRecords, session_id: str, reply: str, finish: bool = False,
-                  llm: Any = None) -> CuriousTurn:
-    profile.require_writable("curious_reply")
+def _after_reply(profile: ProfileRecords, session_id: str, reply: str, finish: bool):
+    """What ``reply`` does to the session, computed without writing: (reply, gap, new state, the
+    thread with the reply, the reply's recorded detail, whether the thread is now distilled)."""
     reply = V.question(reply, "reply", V.MAX_REPLY_BYTES)
     sess = profile.session(session_id, kind="curious")
     if sess.status != "open":
         raise InvalidInputError(f"curious session {session_id!r} is {sess.status}; start a new "
                                 "interview with curious_start()")
     old = profile.session_state(session_id)
-    gap = Gap(**old["gap"])
     state = _advance(old, old["turn"] + 1, reply)
-    turn = state["turn"]
     said = {"level": state["depth_log"][-1]["level"], "cue": state["depth_log"][-1]["cue"]}
     thread = profile.session_turns(session_id) + [{"speaker": "person", "content": reply,
                                                    "detail": said}]
     # Formative is the deepest level: once a reply reaches it the thread has its origin.
-    if finish or state["reached"] == "formative" or turn >= profile.config.curious_depth:
+    done = (finish or state["reached"] == "formative"
+            or state["turn"] >= profile.config.curious_depth)
+    return reply, Gap(**old["gap"]), state, thread, said, done
+
+
+def curious_request(profile: ProfileRecords, session_id: str | None = None, reply: str = "",
+                    finish: bool = False) -> GenerationRequest:
+    """The ``GenerationRequest`` the next ``curious_start`` (no session) or ``curious_reply`` would
+    send: the next question, or the distillation once the thread is done. For a server that samples
+    the client's LLM before the tool body runs; pass the reply back as
+    ``llm=PresampledGenerator(text, request_digest=request.digest())``. Writes nothing."""
+    if session_id is None:
+        return _question_request(profile, find_gaps(profile)[0], "value", [])
+    _, gap, state, thread, _, done = _after_reply(profile, session_id, reply, finish)
+    if done:
+        return _distill_request(gap, thread)
+    return _question_request(profile, gap, state["depth"], thread)
+
+
+def curious_reply(profile: ProfileRecords, session_id: str, reply: str, finish: bool = False,
+                  llm: Any = None) -> CuriousTurn:
+    profile.require_writable("curious_reply")
+    reply, gap, state, thread, said, done = _after_reply(profile, session_id, reply, finish)
+    turn = state["turn"]
+    if done:
         props = distill_interview(profile, session_id, gap, thread, llm)
         with profile.store.tx():
             profile.append_turns(session_id, [("person", reply, said)], state, status="distilled")
@@ -513,14 +535,17 @@ def deterministic_distill(gap: Gap, thread: list[dict]) -> dict:
     return {"nodes": nodes, "edges": edges}
 
 
+def _distill_request(gap: Gap, thread: list[dict]) -> GenerationRequest:
+    convo = "\n".join(f"{t['speaker']}: {t['content']}" for t in thread)
+    return GenerationRequest(purpose="distill", system=DISTILL_SYSTEM, max_tokens=900,
+                             messages=({"role": "user", "content":
+                                        f"# Gap\n{gap.description} (nodes: {gap.node_ids})\n\n"
+                                        f"# Interview\n{convo}"},), expected_keys=("nodes", "edges"))
+
+
 def distill_interview(profile: ProfileRecords, session_id: str, gap: Gap, thread: list[dict],
                       llm: Any) -> ProposalResult:
-    convo = "\n".join(f"{t['speaker']}: {t['content']}" for t in thread)
-    req = GenerationRequest(purpose="distill", system=DISTILL_SYSTEM, max_tokens=900,
-                            messages=({"role": "user", "content":
-                                       f"# Gap\n{gap.description} (nodes: {gap.node_ids})\n\n"
-                                       f"# Interview\n{convo}"},), expected_keys=("nodes", "edges"))
-    return propose_via_chain(profile, req, deterministic_distill(gap, thread),
+    return propose_via_chain(profile, _distill_request(gap, thread), deterministic_distill(gap, thread),
                              f"kkanbu_curious:{session_id}",
                              {"session": session_id, "gap": gap.description}, llm)
 
@@ -575,4 +600,4 @@ def expire_answer_sessions(profile: ProfileRecords, llm: Any = None) -> list[str
     return out
 
 
-__all__ = ["gatekeeper", "find_gaps", "curious_start", "curious_reply", "Node"]
+__all__ = ["gatekeeper", "find_gaps", "curious_start", "curious_reply", "curious_request", "Node"]

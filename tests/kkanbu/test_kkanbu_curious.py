@@ -214,3 +214,29 @@ def test_distilled_stance_is_pending_and_carries_the_replys_why(example):
     assert second.node_type == "reasoning" and "tuned gain vanish" in second.why
     assert all(n.status == "pending" for n in done.proposals)
     assert not {n.id for n in done.proposals} & set(example.graph().nodes)
+
+
+def test_curious_request_lets_a_server_presample_the_question(example, state_of):
+    from kkanbu.curious import curious_request
+    from kkanbu.llm import PresampledGenerator
+
+    def sampled(req, text):
+        return PresampledGenerator(text, request_digest=req.digest())
+
+    q0 = "Why do you trust coverage of near-collision states more than more demonstrations?"
+    t = example.curious_start(llm=sampled(curious_request(example), json.dumps({"question": q0})))
+    assert (t.question, t.generator) == (q0, "mcp_sampling")
+    reply = "I trust a result only when it survives a density it never saw."
+    before = state_of(example)
+    req = curious_request(example, t.session_id, reply)
+    assert req.purpose == "curious" and "identity depth" in req.system
+    assert state_of(example) == before  # building the request writes nothing
+    q1 = "What does that trust say about the researcher you want to be?"
+    t1 = example.curious_reply(t.session_id, reply, llm=sampled(req, json.dumps({"question": q1})))
+    assert (t1.question, t1.generator, t1.depth) == (q1, "mcp_sampling", "identity")
+    # a formative reply: the request is the distillation, and a stale sample is refused
+    req = curious_request(example, t.session_id, "I once watched a tuned gain vanish.")
+    assert req.purpose == "distill"
+    stale = PresampledGenerator("{}", request_digest="0" * 64)
+    done = example.curious_reply(t.session_id, "I once watched a tuned gain vanish.", llm=stale)
+    assert done.done and done.generator == "deterministic" and "stale" in done.attempts[0].error
