@@ -1,8 +1,8 @@
 """kkanbu: the research-taste oracle, as MCP tools over `kkanbu.KkanbuStore`.
 
-`kkanbu_answer` samples the client's own LLM when the client declares sampling, in both protocol
-eras (a `Resolve` parameter builds the prompt before the tool body runs); otherwise the library's
-chain answers (a configured OpenAI-compatible endpoint, then the deterministic grounded answerer).
+`kkanbu_answer` and `kkanbu_curious` sample the client's own LLM when the client declares sampling,
+in both protocol eras (a `Resolve` parameter builds the prompt before the tool body runs); otherwise
+the library's chain answers (a configured OpenAI-compatible endpoint, then the deterministic grounded answerer).
 Started with ``--frozen SNAPSHOT`` the server answers from that snapshot and refuses every
 learning tool.
 """
@@ -17,6 +17,7 @@ from mcp.server.mcpserver import Context, Resolve, Sample
 from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import BaseModel, Field
 
+from kkanbu.curious import curious_request
 from kkanbu.errors import KkanbuError
 from kkanbu.example import load_example
 from kkanbu.llm import PresampledGenerator
@@ -100,6 +101,23 @@ def _sampling_declared(ctx: Context) -> bool:
     return caps is not None and caps.sampling is not None
 
 
+def _sample(request) -> Sample:
+    """A library ``GenerationRequest`` as an MCP sampling request."""
+    messages = [types.SamplingMessage(role=m["role"], content=types.TextContent(type="text", text=m["content"]))
+                for m in request.messages]
+    return Sample(messages, max_tokens=request.max_tokens, system_prompt=request.system,
+                  metadata={"request_digest": request.digest()})
+
+
+def _presampled(llm: "types.CreateMessageResult | None", digest: str | None) -> PresampledGenerator:
+    """The client's sampled reply as the first generator of the library's chain (None: not offered)."""
+    if llm is None:
+        return PresampledGenerator(None, reason_if_missing="the client declared no sampling capability")
+    text = llm.content.text if isinstance(llm.content, types.TextContent) else None
+    return PresampledGenerator(text, request_digest=digest,
+                               reason_if_missing="the client's sampling reply carried no text")
+
+
 def build(config: ServerConfig) -> NodriftServer:
     server = NodriftServer("kkanbu", config, db=DB, agent_errors=(KkanbuError,),
                            instructions="The researcher's taste. Ask kkanbu_answer; the answer says how sure it is.")
@@ -179,19 +197,34 @@ def build(config: ServerConfig) -> NodriftServer:
         """Connect two nodes of the current profile with a typed, weighted edge."""
         return oracle.learning().link(source_id, target_id, relation_type, weight, context)
 
+    async def sample_curious(reply: str | None, session_id: str | None, finish: bool, ctx: Context
+                             ) -> Sample | None:
+        # The next question (or the distillation) sampled from the client's LLM, as for answers.
+        if not _sampling_declared(ctx):
+            return None
+        try:
+            request = curious_request(oracle.learning(), session_id, reply or "", finish)
+        except (KkanbuError, ToolError):
+            return None  # the tool body raises the same error with its message
+        return _sample(request)
+
     @server.tool()
     async def kkanbu_curious(
         reply: Annotated[str | None, Field(description="the person's answer to the last question")] = None,
         session_id: SessionId = None,
         finish: Annotated[bool, Field(description="end the interview and distil pending proposals")] = False,
+        llm: Annotated[types.CreateMessageResult | None, Resolve(sample_curious)] = None,
     ) -> CuriousTurn:
-        """Socratic interview: without session_id, find a gap and ask one deep question; with a reply, drill deeper."""
+        """Socratic interview: without session_id, find a gap and ask one deep question; with a reply, drill deeper
+        (the depth follows what the replies reach: value, identity, formative)."""
         profile = oracle.learning()
-        if session_id is None:
-            return profile.curious_start(role=caller_role() or "operator")
-        if reply is None and not finish:
+        if session_id is not None and reply is None and not finish:
             raise ToolError("kkanbu_curious with a session_id needs the person's reply (or finish=true)")
-        return profile.curious_reply(session_id, reply or "", finish=finish)
+        generator = _presampled(llm, curious_request(profile, session_id, reply or "", finish).digest()
+                                if llm is not None else None)
+        if session_id is None:
+            return profile.curious_start(role=caller_role() or "operator", llm=generator)
+        return profile.curious_reply(session_id, reply or "", finish=finish, llm=generator)
 
     @server.tool()
     async def kkanbu_ratify(accept: list[NodeId] = [], reject: list[NodeId] = [],  # noqa: B006
