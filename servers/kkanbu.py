@@ -267,10 +267,7 @@ def build(config: ServerConfig) -> NodriftServer:
             request = oracle.profile().answer_request(question, session_id, options)
         except (KkanbuError, ToolError):
             return None  # the tool body raises the same error with its message
-        messages = [types.SamplingMessage(role=m["role"], content=types.TextContent(type="text", text=m["content"]))
-                    for m in request.messages]
-        return Sample(messages, max_tokens=request.max_tokens, system_prompt=request.system,
-                      metadata={"request_digest": request.digest()})
+        return _sample(request)
 
     @server.tool()
     async def kkanbu_answer(
@@ -285,13 +282,8 @@ def build(config: ServerConfig) -> NodriftServer:
         """Answer in the person's voice from their taste graph, with a fused confidence and the nodes used.
         With options, also rank them: score, supporting / opposing node ids, why; abstains where no stance applies."""
         profile = oracle.profile()
-        if llm is not None:
-            digest = profile.answer_request(question, session_id, options).digest()
-            text = llm.content.text if isinstance(llm.content, types.TextContent) else None
-            generator = PresampledGenerator(text, request_digest=digest,
-                                            reason_if_missing="the client's sampling reply carried no text")
-        else:
-            generator = PresampledGenerator(None, reason_if_missing="the client declared no sampling capability")
+        digest = profile.answer_request(question, session_id, options).digest() if llm is not None else None
+        generator = _presampled(llm, digest)
         return await profile.answer_async(question, session_id, role=caller_role(), stream=stream, llm=generator,
                                           options=options)
 
