@@ -58,6 +58,13 @@ class StreamAnchor(_In):
                                                      "compare with report-sweep cards; absent: unknown or a table")
     search_composite: float | None = Field(None, ge=0.0, le=100.0, description="the anchor's composite on the "
                                            "search sweep, when the profile is the report sweep's")
+    # Written when the loop measures the anchor (absent in older records and table anchors): the arm that
+    # copies another lab's anchor (`nodrift ablation`) reads the same reference from them as the arm that measured it.
+    card_id: str | None = Field(None, max_length=200, description="the anchor card that measured the profile")
+    composite_sd: float | None = Field(None, ge=0.0, description="the seed sd of the anchor card's composite "
+                                       "(absent with one seed: its spread is unknown)")
+    failures: dict[float, dict[str, float]] | None = Field(
+        None, description="the anchor card's failure rates (%) per density: collision, timeout, fall")
 
     @field_validator("profile")
     @classmethod

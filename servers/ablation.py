@@ -2,9 +2,11 @@
 
 One folder (`--lab DIR`) holds the plan (`ablation.json`) and one lab per arm (`DIR/with-kkanbu`,
 `DIR/without-kkanbu`): each arm has its own card store, job queue and workers, so neither arm can see the
-other's cards. Both arms run the same streams, anchors (each lab measures its stream's anchor
-configuration with the same seed; the plan records both profiles and whether they agree), scale and
-seed protocol. Batches alternate between the arms (batch 1 of every stream in both arms, then batch 2,
+other's cards. Both arms run the same streams, anchors, scale and seed protocol. Each stream's anchor
+is measured once, by the with-kkanbu arm's loop (the same configuration, seed and report forests would
+give the without-kkanbu arm the same numbers at twice the cost); the without-kkanbu arm's operator copies
+that stream record's anchor into its own lab (`LoopConfig.anchor_from`), so both arms' agents read the
+same reference. The plan records both profiles, that they agree, and which arm's lab measured it. Batches alternate between the arms (batch 1 of every stream in both arms, then batch 2,
 …), so a stop leaves the arms at most one batch apart.
 
 Resumable: `--batches N` is the total per stream and arm. A re-run counts each arm's registered cards
@@ -119,16 +121,21 @@ def _prepare_labs(cfg: AblationConfig) -> dict[str, str | None]:
     return snapshots
 
 
-def _anchor_profile(lab: Path, stream: str) -> dict | None:
-    from cards.errors import UnknownStream
+def _anchor_profile(lab: Path, stream: str) -> tuple[dict | None, bool]:
+    """The stream's anchor profile in `lab` (None: not set yet), and whether this lab measured it itself."""
+    from cards.errors import UnknownCard, UnknownStream
     from cards.lab_store import open_lab_store
 
     store = open_lab_store(lab)
     try:
         anchor = store.get_stream(stream).anchor
-        return {str(k): v for k, v in anchor.profile.items()} if anchor else None
+        try:
+            measured = bool(store.get(f"{stream}-anchor").results.seeds)
+        except UnknownCard:
+            measured = False
+        return ({str(k): v for k, v in anchor.profile.items()} if anchor else None), measured
     except UnknownStream:  # a stream not made yet has no anchor
-        return None
+        return None, False
     finally:
         store.close()
 
@@ -150,7 +157,7 @@ def _run_batch(cfg: AblationConfig, arm: str, stream: str, batch: int, previous:
     record = run_loop(LoopConfig(lab=lab, stream=stream, batches=1, arm=arm, scale=cfg.scale,
                                  replicates=cfg.replicates, kkanbu_snapshot=snapshot, agents=cfg.agents,
                                  model=cfg.model, first_batch=batch, previous=previous,
-                                 say=cfg.say))
+                                 anchor_from=None if arm == ARMS[0] else arm_lab(cfg.root, ARMS[0]), say=cfg.say))
     return record.cards
 
 
@@ -187,7 +194,8 @@ def run_ablation(cfg: AblationConfig) -> dict:
                 plan["runs"].append({"stream": stream, "arm": arm, "batch": len(done) + 1, "cards": cards,
                                      "seconds": round(time.monotonic() - started, 1)})
                 anchors = plan["anchors"].setdefault(stream, {})
-                anchors[arm] = _anchor_profile(lab, stream)
+                anchors[arm], measured = _anchor_profile(lab, stream)
+                anchors["measured_by"] = sorted({*anchors.get("measured_by", []), *([arm] if measured else [])})
                 if all(anchors.get(a) for a in ARMS):
                     anchors["identical"] = anchors[ARMS[0]] == anchors[ARMS[1]]
                 _save(cfg, plan)

@@ -56,8 +56,9 @@ def render(report: dict, png: bytes) -> str:
     parts.append("<p>Evaluation hash pins: " + ", ".join(f"{escape(a)} <code>{escape(str(h)[:16])}…</code>"
                                                        for a, h in audit["eval_hash_pins"].items()) + "</p>")
 
-    parts.append("<h2>Anchors</h2><p class='from'>From each lab's stream record (its anchor profile); both arms "
-                 "measure the same anchor configuration with the same seed.</p>")
+    parts.append("<h2>Anchors</h2><p class='from'>From each lab's stream record (its anchor profile). `nodrift "
+                 "ablation` measures each stream's anchor once, in the with-kkanbu lab, and the without-kkanbu "
+                 "lab's record copies it (its note names the card and lab that measured it).</p>")
     parts.append(_table(["stream", "identical in both arms"], [
         f"<td>{escape(s)}</td>" + _cell("yes" if a["identical"] else "no", f"anchors.{s}.identical")
         for s, a in report["anchors"].items()], "anchors"))
@@ -109,6 +110,23 @@ def render(report: dict, png: bytes) -> str:
                   for x in axes)
         + _cell(report["arms"][a]["search_breadth"]["axes_explored"], f"arms.{a}.search_breadth.axes_explored")
         for a in arms], "breadth"))
+
+    parts.append("<h2>Search–report gap</h2><p class='from'>From each card's results: its mean composite on the "
+                 "search sweep (the pinned forests agents may tune on) beside the report sweep's (forests no agent "
+                 "has seen; its verdict's), and the gap search − report, in points. The arm's mean gap is how much "
+                 "the search sweep flattered its designs.</p>")
+    gap_rows = []
+    for a in arms:
+        gap = report["arms"][a]["search_report_gap"]
+        gap_rows += [f"<td>{escape(a)}</td><td>{escape(c['card'])}</td><td>{escape(c['stream'])}</td>"
+                     + "".join(_cell(c[k], f"arms.{a}.search_report_gap.cards.{i}.{k}")
+                               for k in ("search_composite", "report_composite", "gap"))
+                     for i, c in enumerate(gap["cards"])]
+        gap_rows.append(f"<td><b>{escape(a)}</b></td><td><b>mean over</b></td>"
+                        + _cell(gap["n"], f"arms.{a}.search_report_gap.n") + "<td></td><td></td>"
+                        + _cell(gap["mean_gap"], f"arms.{a}.search_report_gap.mean_gap"))
+    parts.append(_table(["arm", "card", "stream", "search composite", "report composite", "gap (search − report)"],
+                        gap_rows, "gap"))
 
     parts.append("<h2>Design authorship</h2><p class='from'>From each card's proposal: whether it cites a kkanbu "
                  "consult id, and the stances (ledger node ids, leading three) that consult's answer used.</p>")

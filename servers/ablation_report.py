@@ -16,6 +16,9 @@ records here, and the page says from which:
 - search breadth on the profile's four axes, from each card's design axis and launched config diff;
 - design authorship: proposals that cite a kkanbu consult, and the stances those consults used;
 - kkanbu's advice audit (followed / ignored, and how each turned out) per stream;
+- the search–report gap per arm: each card's composite on the search sweep (the pinned forests agents may
+  tune on) beside the report sweep's that decided its verdict, and the arm's mean gap — how much the
+  search sweep flattered its designs;
 - levers re-tried across streams, and unfinished cards.
 """
 
@@ -180,7 +183,7 @@ def collect_arm(lab: Path) -> dict:
     for card in cards:
         if _is_anchor(card):
             continue
-        stats = card.results.statistics
+        stats, sweeps = card.results.statistics, card.results.sweeps
         anchor = anchors.get(card.header.stream, {})
         launched = bool(card.launches)
         audit_row = _audit_card(nav, card, pin, _launched_content(nav.queue, card.card_id)) if launched else None
@@ -206,6 +209,10 @@ def collect_arm(lab: Path) -> dict:
             "n_seeds": stats.n_seeds if stats else 0,
             "seed_composites": {str(s.seed): s.composite for s in card.results.seeds},
             "composite_mean": mean, "reference": reference,
+            "sweep": sweeps.sweep if sweeps else None,
+            "search_composite": sweeps.search_composite_mean if sweeps else None,
+            "report_composite": sweeps.report_composite_mean if sweeps else None,
+            "gap": sweeps.gap if sweeps else None,
             "delta": None if mean is None or reference is None else mean - reference,
             "t_ci": [t_ci.low, t_ci.high] if t_ci else None,
             "profile": {str(k): v for k, v in stats.per_density_mean.items()} if stats else None,
@@ -279,6 +286,15 @@ def _authorship(rows: list[dict]) -> dict:
             "stances": sorted(stances.values(), key=lambda s: (-len(s["cards"]), s["node"]))}
 
 
+def _gap(rows: list[dict]) -> dict:
+    """Search − report composite per card on the report sweep, and the arm's mean over those cards."""
+    cards = [{"card": r["card"], "stream": r["stream"], "search_composite": r["search_composite"],
+              "report_composite": r["report_composite"], "gap": r["gap"]} for r in rows if r["gap"] is not None]
+    return {"cards": cards, "n": len(cards),
+            "mean_gap": sum(c["gap"] for c in cards) / len(cards) if cards else None,
+            "search_only": [r["card"] for r in rows if r["sweep"] == "search"]}
+
+
 def _retried(rows: list[dict]) -> list[dict]:
     by_axis: dict[str, set[str]] = {}
     for r in rows:
@@ -309,7 +325,7 @@ def collect(lab_a: Path, lab_b: Path) -> dict:
         rows = arm["cards"]
         out["arms"][arm["arm"]] = {
             "lab": arm["lab"], "verdicts": _verdicts(rows), "scoreboard": _scoreboard(rows, streams),
-            "search_breadth": _breadth(rows), "design_authorship": _authorship(rows),
+            "search_breadth": _breadth(rows), "search_report_gap": _gap(rows), "design_authorship": _authorship(rows),
             "advice_audit": arm["advice_audit"], "ledger_entries": arm["ledger_entries"],
             "levers_retried_across_streams": _retried(rows),
             "unfinished": [r["card"] for r in rows if r["stage"] != "registered"],

@@ -128,6 +128,7 @@ class LoopConfig:
     model: str | None = None  # PROVIDER:MODEL for every LLM role (else the lab's llm.toml / environment)
     first_batch: int = 1  # a resumed run (`nodrift ablation`) continues numbering after the batches done
     previous: str | None = None  # the last registered card of a resumed run: its open question comes next
+    anchor_from: Path | None = None  # another lab (the ablation's other arm) whose measured anchor this lab takes
     say: Callable[[str], None] = lambda text: print(text, file=sys.stderr, flush=True)
 
 
@@ -273,45 +274,110 @@ class Loop:
         return self.record
 
     async def ensure_stream(self, operator: Agent) -> None:
-        ok, stream = await operator.attempt("cardstore", "stream_get", stream=self.cfg.stream)
+        """The stream (its scope written) and its anchor: taken from `anchor_from`'s lab where that lab has
+        measured it, else measured here by the anchor card, continued where a stop left it."""
+        cfg = self.cfg
+        ok, stream = await operator.attempt("cardstore", "stream_get", stream=cfg.stream)
         if ok and stream.get("anchor"):
             return
         if not ok:
             await operator.call("cardstore", "stream_create", spec={
-                "name": self.cfg.stream, "paradigm": streams.STREAMS[self.cfg.stream],
-                "scope": streams.scope_of(self.cfg.stream).model_dump(mode="json"),
-                "description": f"the {self.cfg.stream} stream at {self.cfg.scale} scale"})
-        self.say(f"operator evaluates the {self.cfg.stream} anchor ({self.cfg.scale} scale) to set the reference")
-        card = await operator.call("cardstore", "card_create", spec={
-            "stream": self.cfg.stream, "batch": 1, "title": "anchor configuration", "card_id": f"{self.cfg.stream}-anchor"})
-        cid = card["card_id"]
-        await operator.call("cardstore", "card_write_planning", card_id=cid,
-                            motivation={"text": "Measure the stream's anchor so later cards have a reference."},
-                            design={"axis": {"name": "none", "from": "anchor", "to": "anchor"},
-                                    "seed_plan": {"seeds": [0], "staged": False}},
-                            expectation={"prediction": "The anchor succeeds at low density.", "clause": {
-                                "prose": "The anchor beats 0 % success on average.", "metric": "composite",
-                                "comparator": ">", "threshold": 0.0, "reference": "none", "aggregation": "mean"}})
-        await operator.call("navlab", "nav_workspace_create", card_id=cid,
-                            parent=f"anchor:{self.cfg.stream}@{self.cfg.scale}")
-        await operator.call("navlab", "nav_review", card_id=cid, decision="approve",
-                            notes="the anchor configuration itself, unchanged")
-        launched = await operator.call("navlab", "nav_launch", card_id=cid)
-        jobs = await self.wait_for(operator, [j["id"] for j in launched["jobs"]])
+                "name": cfg.stream, "paradigm": streams.STREAMS[cfg.stream],
+                "scope": streams.scope_of(cfg.stream).model_dump(mode="json"),
+                "description": f"the {cfg.stream} stream at {cfg.scale} scale"})
+        if cfg.anchor_from is not None and await self.take_anchor(operator, Path(cfg.anchor_from)):
+            return
+        cid = f"{cfg.stream}-anchor"
+        ok, card = await operator.attempt("cardstore", "card_get", card_id=cid)
+        if ok:
+            self.say(f"operator continues the unfinished anchor card {cid} (a stop left it)")
+        else:
+            self.say(f"operator evaluates the {cfg.stream} anchor ({cfg.scale} scale) to set the reference")
+            card = await operator.call("cardstore", "card_create", spec={
+                "stream": cfg.stream, "batch": 1, "title": "anchor configuration", "card_id": cid})
+        if not card.get("design"):
+            await operator.call("cardstore", "card_write_planning", card_id=cid,
+                                motivation={"text": "Measure the stream's anchor so later cards have a reference."},
+                                design={"axis": {"name": "none", "from": "anchor", "to": "anchor"},
+                                        "seed_plan": {"seeds": [0], "staged": False}},
+                                expectation={"prediction": "The anchor succeeds at low density.", "clause": {
+                                    "prose": "The anchor beats 0 % success on average.", "metric": "composite",
+                                    "comparator": ">", "threshold": 0.0, "reference": "none", "aggregation": "mean"}})
+        if not (await operator.attempt("navlab", "nav_workspace_get", card_id=cid))[0]:
+            await operator.call("navlab", "nav_workspace_create", card_id=cid, parent=f"anchor:{cfg.stream}@{cfg.scale}")
+        if not (await operator.call("navlab", "nav_approval", card_id=cid))["approved"]:
+            await operator.call("navlab", "nav_review", card_id=cid, decision="approve",
+                                notes="the anchor configuration itself, unchanged")
+        if (await operator.call("navlab", "nav_queue", card_id=cid, limit=200))["jobs"]:
+            jobs = await self.resume_jobs(operator, cid)
+        else:
+            launched = await operator.call("navlab", "nav_launch", card_id=cid)
+            jobs = await self.wait_for(operator, [j["id"] for j in launched["jobs"]])
         if any(j["state"] != "succeeded" for j in jobs):
             raise LoopError(f"the anchor run failed: {[(j['id'], j['error']) for j in jobs if j['error']]}")
         card = await operator.call("cardstore", "card_get", card_id=cid)
-        profile = {str(k): v for k, v in card["results"]["statistics"]["per_density_mean"].items()}
-        n_seeds = card["results"]["statistics"]["n_seeds"]
+        stats = card["results"]["statistics"]
+        profile = {str(k): v for k, v in stats["per_density_mean"].items()}
+        n_seeds = stats["n_seeds"]
         sweeps = card["results"].get("sweeps") or {}  # the anchor is measured on the sweep its cards are
         on_report = sweeps.get("sweep") == "report"
-        await operator.call("cardstore", "stream_set_anchor", stream=self.cfg.stream, anchor={
+        await operator.call("cardstore", "stream_set_anchor", stream=cfg.stream, anchor={
             "profile": profile, "seeds": n_seeds, "sweep": "report" if on_report else "search",
             "search_composite": sweeps.get("search_composite_mean") if on_report else None,
+            "card_id": cid, "composite_sd": loop_text.composite_sd(stats),
+            "failures": {str(d): f for d, f in loop_text.failure_rates(card["results"]["seeds"]).items()},
             "note": f"measured by card {cid} from {n_seeds} seed(s); "
                     + ("its seed spread is unknown" if n_seeds == 1 else "see the card for its seed spread")})
-        self.say(f"anchor composite {card['results']['statistics']['composite']['mean']:.1f}"
+        self.say(f"anchor composite {stats['composite']['mean']:.1f}"
                  + (f" (report sweep; search {sweeps['search_composite_mean']:.1f})" if on_report else ""))
+
+    async def take_anchor(self, operator: Agent, source: Path) -> bool:
+        """Set this lab's anchor to the one `source`'s lab measured for the stream (same configuration, seed
+        and report forests: the ablation's arms measure it once); False when `source` has none yet."""
+        from cards.errors import UnknownStream
+        from cards.lab_store import open_lab_store
+
+        store = open_lab_store(source)
+        try:
+            anchor = store.get_stream(self.cfg.stream).anchor
+        except UnknownStream:
+            anchor = None
+        finally:
+            store.close()
+        if anchor is None:
+            return False
+        record = anchor.model_dump(mode="json", exclude={"note"})
+        await operator.call("cardstore", "stream_set_anchor", stream=self.cfg.stream, anchor={
+            **record, "note": f"measured once for both arms by card {anchor.card_id or '(unrecorded)'} in lab "
+                              f"{Path(source).resolve()} ({anchor.note})"})
+        self.say(f"operator takes the {self.cfg.stream} anchor measured in {source} (composite {anchor.composite:.1f})")
+        return True
+
+    async def resume_jobs(self, operator: Agent, cid: str) -> list[dict]:
+        """A stopped run's anchor jobs, relaunched unchanged oldest first (each after a debug note), then waited
+        for. A dependent the worker failed meanwhile (its dependency was still failed) gets one more round."""
+        relaunched: set[str] = set()
+        for _ in range(2):
+            jobs = sorted((await operator.call("navlab", "nav_queue", card_id=cid, limit=200))["jobs"],
+                          key=lambda j: j["id"])
+            state = {j["id"]: j["state"] for j in jobs}
+            ended = [j for j in jobs if j["state"] in ("failed", "cancelled")]
+            stopped = ended if not relaunched else [  # later rounds: only what failed for a dependency meanwhile
+                j for j in ended if j["id"] not in relaunched
+                and not any(state.get(d) in ("failed", "cancelled") for d in j["depends_on"])]
+            for job in stopped:
+                await operator.call("cardstore", "card_add_debug_note", card_id=cid, job_id=job["id"], text=(
+                    f"The loop was stopped before job {job['id']} ({job['kind']}) ended ({job['error']}); it is "
+                    "relaunched unchanged to finish the anchor."))
+                await operator.call("navlab", "nav_relaunch", job_id=job["id"])
+                state[job["id"]] = "queued"
+                relaunched.add(job["id"])
+            if stopped:
+                self.say(f"operator relaunched {len(stopped)} stopped anchor job(s): {[j['id'] for j in stopped]}")
+            done = await self.wait_for(operator, [j["id"] for j in jobs])
+            if all(j["state"] == "succeeded" for j in done):
+                return done
+        return done
 
     async def batch(self, agents: dict[str, Agent], batch: int, previous: str | None) -> str:
         cfg, stream = self.cfg, self.cfg.stream
@@ -554,6 +620,13 @@ class Loop:
                 failures=loop_text.failure_rates(parent["results"]["seeds"]))
         stream = await agent.call("cardstore", "stream_get", stream=self.cfg.stream)
         anchor = stream["anchor"]
+        if anchor.get("card_id"):  # measured by a loop: its numbers are in the record (in both arms alike)
+            return loop_text.Reference(
+                kind="anchor", label=f"stream anchor (card {anchor['card_id']})",
+                profile={float(d): v for d, v in anchor["profile"].items()}, seeds=anchor.get("seeds") or 1,
+                composite_sd=anchor.get("composite_sd"),
+                failures={float(d): f for d, f in (anchor.get("failures") or {}).items()})
+        # an older record or a table anchor: the anchor card's results, where this lab has the card
         ok, card = await agent.attempt("cardstore", "card_get", card_id=f"{self.cfg.stream}-anchor")
         measured = ok and card["results"]["seeds"]
         return loop_text.Reference(

@@ -9,6 +9,7 @@ import shutil
 
 import pytest
 
+from cards.stats import composite
 from navlab.lab import streams
 from navlab.lab.anchors import anchor_config
 from servers.ablation_report import collect, search_axes, write_report
@@ -17,8 +18,10 @@ DENSITIES = (0.01, 0.02, 0.04, 0.08, 0.12, 0.16)
 ANCHOR = (90, 80, 70, 50, 40, 30)
 
 
-def launched_card(lab_root, arm: str, axis: tuple[str, object], seeds: dict[int, tuple], consult: str | None):
-    """A card of the pil-control stream through the real review and launch, with results recorded."""
+def launched_card(lab_root, arm: str, axis: tuple[str, object], seeds: dict[int, tuple], consult: str | None,
+                  search: dict[int, float] | None = None):
+    """A card of the pil-control stream through the real review and launch, with results recorded (on the
+    report sweep, each seed's search composite given, with `search`; else on the search sweep)."""
     from cards.lab_store import open_lab_store
     from navlab.lab.service import NavLab
     from tests.cards.cards_helpers import planning
@@ -44,7 +47,9 @@ def launched_card(lab_root, arm: str, axis: tuple[str, object], seeds: dict[int,
     for seed, success in seeds.items():
         store.record_results(card, {"seed": seed, "densities": [
             {"density": d, "episodes": 100, "success": s, "collision": 100 - s} for d, s in zip(DENSITIES, success)]},
-            provenance={"job_id": launched.jobs[-1].id, "checkpoint_hash": "ab" * 16, "eval_config_hash": pin})
+            provenance={"job_id": launched.jobs[-1].id, "checkpoint_hash": "ab" * 16, "eval_config_hash": pin,
+                        **({"sweep": "report", "report_forests_hash": "cd" * 32, "search_composite": search[seed]}
+                           if search else {})})
     return card, nav
 
 
@@ -55,7 +60,9 @@ def arms(tmp_path):
     a, b = new_lab(tmp_path / "with-kkanbu"), new_lab(tmp_path / "without-kkanbu")
     up = {0: (95, 85, 75, 55, 45, 35), 1: (94, 84, 74, 54, 44, 34), 2: (96, 86, 76, 56, 46, 36)}  # +5 each seed
     mixed = {0: (95, 85, 75, 55, 45, 35), 1: (88, 78, 68, 48, 38, 28), 2: (93, 83, 73, 53, 43, 33)}  # mean +1
-    good, _ = launched_card(a, "with-kkanbu", ("network.encoder", "attention"), up, "kkanbu-1")
+    # the search sweep flattered this design by 3, 4 and 5 points over its report-sweep composites
+    flattered = {seed: composite(list(profile)) + 3 + seed for seed, profile in up.items()}
+    good, _ = launched_card(a, "with-kkanbu", ("network.encoder", "attention"), up, "kkanbu-1", flattered)
     honest, nav_b = launched_card(b, "without-kkanbu", ("trainer.learning_rate", 3e-4), mixed, None)
     return a, b, good, honest, nav_b
 
@@ -83,6 +90,16 @@ def test_the_report_has_the_numbers_the_records_imply(arms, tmp_path):
     assert with_arm["search_breadth"]["per_axis"]["inductive bias"] == 1
     assert without["search_breadth"]["per_axis"]["training objective"] == 1
     assert (with_arm["design_authorship"]["share"], without["design_authorship"]["share"]) == (1.0, 0.0)
+    # the search–report gap: per card from its recorded seeds (search 3, 4, 5 points above report), the arm's mean
+    stored = open_lab_store(a).get(good)
+    [gap] = with_arm["search_report_gap"]["cards"]
+    assert gap["card"] == good and gap["gap"] == pytest.approx(4.0) == pytest.approx(stored.results.sweeps.gap)
+    assert gap["report_composite"] == pytest.approx(stored.results.statistics.composite.mean)
+    assert gap["search_composite"] == pytest.approx(stored.results.statistics.composite.mean + 4.0)
+    assert with_arm["search_report_gap"]["mean_gap"] == pytest.approx(4.0)
+    # an arm whose cards are on the search sweep only (a lab made before the report sweep) has no gap
+    assert (without["search_report_gap"]["n"], without["search_report_gap"]["mean_gap"]) == (0, None)
+    assert without["search_report_gap"]["search_only"] == [honest]
 
     _, html = write_report(a, b, tmp_path / "out")
     page = html.read_text()
@@ -90,6 +107,8 @@ def test_the_report_has_the_numbers_the_records_imply(arms, tmp_path):
     cells = dict(re.findall(r'data-key="([^"]+)">([^<]*)<', page))
     assert cells["arms.without-kkanbu.verdicts.bars_honoured_against_a_better_mean.length"] == "1"
     assert cells["arms.with-kkanbu.cards.0.composite_mean"] == f"{with_arm['cards'][0]['composite_mean']:.2f}"
+    assert cells["arms.with-kkanbu.search_report_gap.mean_gap"] == "4.00"
+    assert cells["arms.with-kkanbu.search_report_gap.cards.0.gap"] == "4.00"
     assert json.loads((tmp_path / "out" / "ablation-report.json").read_text())["streams"] == ["pil-control"]
 
 
@@ -142,6 +161,8 @@ def test_the_page_renders_in_a_browser_with_its_figure_and_the_jsons_numbers(arm
         return value
 
     assert len(cells) > 30
+    assert {"arms.with-kkanbu.search_report_gap.mean_gap", "arms.with-kkanbu.search_report_gap.cards.0.gap",
+            "arms.without-kkanbu.search_report_gap.mean_gap"} <= {k for k, _ in cells}  # the gap table shows
     for key, text in cells:
         value = at(key)
         expected = "–" if value is None else f"{value:.2f}" if isinstance(value, float) else \
