@@ -1,5 +1,6 @@
-"""`nodrift ablation` at CI scale: both arms, one stream, one batch, tiny, scripted — stopped after the first
-arm's batch, resumed, then reported; the report's JSON holds the numbers the two labs' records imply."""
+"""`nodrift ablation` at CI scale: both arms, two streams, one batch, tiny, scripted — stopped after the first
+arm's first batch, resumed, then reported; the report's JSON holds the numbers the two labs' records imply.
+Each stream's anchor is measured once, in the with-kkanbu lab; the without-kkanbu lab's record copies it."""
 
 from __future__ import annotations
 
@@ -12,7 +13,8 @@ from tests.servers.support import nodrift_cli
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
-RUN = ("--streams", "pil-control", "--batches", "1", "--scale", "tiny", "--no-replicates", "--agents", "scripted")
+STREAMS = ("pil-control", "iql")
+RUN = ("--streams", ",".join(STREAMS), "--batches", "1", "--scale", "tiny", "--no-replicates", "--agents", "scripted")
 
 
 def test_a_tiny_ablation_stops_resumes_and_reports_what_its_records_say(tmp_path):
@@ -22,7 +24,8 @@ def test_a_tiny_ablation_stops_resumes_and_reports_what_its_records_say(tmp_path
     first = nodrift_cli("ablation", "--lab", str(root), *RUN, timeout=1500)
     assert first.returncode == 0, first.stderr[-3000:]
     plan = json.loads(first.stdout)
-    assert plan["stopped"] and [(r["arm"], r["batch"]) for r in plan["runs"]] == [("with-kkanbu", 1)]
+    assert plan["stopped"] and [(r["stream"], r["arm"], r["batch"]) for r in plan["runs"]] == [
+        ("pil-control", "with-kkanbu", 1)]
     assert not (root / "without-kkanbu" / "cards.db").exists() or not open_lab_store(
         root / "without-kkanbu").list_cards().items  # the second arm has not started
 
@@ -30,37 +33,59 @@ def test_a_tiny_ablation_stops_resumes_and_reports_what_its_records_say(tmp_path
     second = nodrift_cli("ablation", "--lab", str(root), *RUN, timeout=1500)
     assert second.returncode == 0, second.stderr[-3000:]
     plan = json.loads(second.stdout)
-    assert "stopped" not in plan  # resumed: only the batch left ran
-    assert [(r["arm"], r["batch"]) for r in plan["runs"]] == [("with-kkanbu", 1), ("without-kkanbu", 1)]
-    assert plan["anchors"]["pil-control"]["identical"], plan["anchors"]
+    assert "stopped" not in plan  # resumed: only the batches left ran
+    assert [(r["stream"], r["arm"], r["batch"]) for r in plan["runs"]] == [
+        (s, arm, 1) for s in STREAMS for arm in ("with-kkanbu", "without-kkanbu")]
 
     labs = {arm: root / arm for arm in ("with-kkanbu", "without-kkanbu")}
+    stores = {arm: open_lab_store(lab) for arm, lab in labs.items()}
+    for stream in STREAMS:
+        # measured once, by the with-kkanbu arm; the without-kkanbu lab has no anchor card, only the copy
+        assert plan["anchors"][stream]["identical"] and plan["anchors"][stream]["measured_by"] == ["with-kkanbu"]
+        measured, copied = (stores[arm].get_stream(stream).anchor for arm in labs)
+        assert stores["with-kkanbu"].get(f"{stream}-anchor").results.seeds
+        assert f"{stream}-anchor" not in {c.card_id for c in stores["without-kkanbu"].list_cards(stream=stream).items}
+        assert copied.card_id == measured.card_id == f"{stream}-anchor" and copied.failures == measured.failures
+        assert copied.profile == measured.profile and str(labs["with-kkanbu"]) in copied.note
+
     out = tmp_path / "report"
     done = nodrift_cli("ablation", "report", str(labs["with-kkanbu"]), str(labs["without-kkanbu"]), "--out", str(out))
     assert done.returncode == 0, done.stderr[-3000:]
     report = json.loads((out / "ablation-report.json").read_text())
-    assert report["envelope_audit"]["violations"] == [] and report["envelope_audit"]["cards_audited"] == 2
-    for arm, lab in labs.items():
-        store = open_lab_store(lab)
-        cards = [store.get(c.card_id) for c in store.list_cards(stream="pil-control").items
-                 if c.card_id != "pil-control-anchor"]
-        assert [c.header.arm for c in cards] == [arm]  # each lab holds its own arm's cards only
-        [card], [row] = cards, report["arms"][arm]["cards"]
-        assert row["card"] == card.card_id and row["stage"] == "registered" == card.stage
-        assert row["composite_mean"] == pytest.approx(card.results.statistics.composite.mean)
-        assert row["verdict"] == card.results.verdict.verdict
-        # seed 1 of 3 (--no-replicates): the card awaits seeds, so it counts apart from completed verdicts
-        assert row["seeds_complete"] is False and row["verdict"] == "inconclusive"
-        assert (report["arms"][arm]["verdicts"]["awaiting_seeds"], report["arms"][arm]["verdicts"]["completed"]) == (1, 0)
-        anchor = store.get_stream("pil-control").anchor.composite
-        beats = card.results.statistics.composite.mean > anchor
-        assert report["arms"][arm]["scoreboard"]["streams_beaten_by_mean"] == int(beats)
+    assert report["envelope_audit"]["violations"] == [] and report["envelope_audit"]["cards_audited"] == 4
+    references = {}
+    for arm, store in stores.items():
+        beaten, gaps = 0, []
+        for stream in STREAMS:
+            cards = [store.get(c.card_id) for c in store.list_cards(stream=stream).items
+                     if c.card_id != f"{stream}-anchor"]
+            assert [c.header.arm for c in cards] == [arm]  # each lab holds its own arm's cards only
+            [card] = cards
+            [row] = [r for r in report["arms"][arm]["cards"] if r["stream"] == stream]
+            assert row["card"] == card.card_id and row["stage"] == "registered" == card.stage
+            assert row["composite_mean"] == pytest.approx(card.results.statistics.composite.mean)
+            assert row["verdict"] == card.results.verdict.verdict
+            # seed 1 of 3 (--no-replicates): the card awaits seeds, so it counts apart from completed verdicts
+            assert row["seeds_complete"] is False and row["verdict"] == "inconclusive"
+            references.setdefault(stream, set()).add(card.results.verdict.reference_value)
+            anchor = store.get_stream(stream).anchor.composite
+            beaten += card.results.statistics.composite.mean > anchor
+            consult = store.get_proposal(card.header.proposal_id).consult_id
+            assert (consult is not None) == (arm == "with-kkanbu")
+            sweeps = card.results.sweeps
+            [gap] = [g for g in report["arms"][arm]["search_report_gap"]["cards"] if g["card"] == card.card_id]
+            assert sweeps.sweep == "report" and gap["gap"] == pytest.approx(sweeps.gap)
+            assert (gap["search_composite"], gap["report_composite"]) == pytest.approx(
+                (sweeps.search_composite_mean, sweeps.report_composite_mean))
+            gaps.append(sweeps.gap)
+        assert (report["arms"][arm]["verdicts"]["awaiting_seeds"], report["arms"][arm]["verdicts"]["completed"]) == (2, 0)
+        assert report["arms"][arm]["scoreboard"]["streams_beaten_by_mean"] == beaten
         assert report["arms"][arm]["scoreboard"]["streams_beaten_by_student_t"] == 0  # one seed: no t interval
-        consult = store.get_proposal(card.header.proposal_id).consult_id
-        assert (consult is not None) == (arm == "with-kkanbu")
-        assert report["arms"][arm]["design_authorship"]["share"] == (1.0 if consult else 0.0)
+        assert report["arms"][arm]["design_authorship"]["share"] == (1.0 if arm == "with-kkanbu" else 0.0)
+        assert report["arms"][arm]["search_report_gap"]["mean_gap"] == pytest.approx(sum(gaps) / len(gaps))
+    assert all(len(values) == 1 for values in references.values()), references  # both arms, the same reference
     assert report["arms"]["with-kkanbu"]["design_authorship"]["stances"]  # the consult's stances, via the ledger
     assert report["arms"]["with-kkanbu"]["advice_audit"]["consults"] > 0
     assert report["arms"]["without-kkanbu"]["advice_audit"] is None
     page = (out / "ablation-report.html").read_text()
-    assert "data:image/png;base64," in page and "Envelope audit" in page
+    assert "data:image/png;base64," in page and "Envelope audit" in page and "Search–report gap" in page
