@@ -1,15 +1,23 @@
-"""`nodrift ablation` at CI scale: both arms, two streams, one batch, tiny, scripted — stopped after the first
-arm's first batch, resumed, then reported; the report's JSON holds the numbers the two labs' records imply.
-Each stream's anchor is measured once, in the with-kkanbu lab; the without-kkanbu lab's record copies it."""
+"""`nodrift ablation` at CI scale: both arms, two streams, one batch, tiny, scripted — killed (SIGTERM) while
+the first anchor's job runs, re-run to a graceful stop after the first arm's first batch, resumed, then
+reported; the report's JSON holds the numbers the two labs' records imply. Each stream's anchor is measured
+once, in the with-kkanbu lab; the without-kkanbu lab's record copies it."""
 
 from __future__ import annotations
 
 import json
+import os
+import signal
+import subprocess
+import sys
+import time
 
 import pytest
 
 from cards.lab_store import open_lab_store
-from tests.servers.support import nodrift_cli
+from navlab.lab.jobs import JobQueue
+from tests.servers.support import ROOT, nodrift_cli
+from tests.servers.test_loop_stop import children
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
 
@@ -20,6 +28,9 @@ RUN = ("--streams", ",".join(STREAMS), "--batches", "1", "--scale", "tiny", "--n
 def test_a_tiny_ablation_stops_resumes_and_reports_what_its_records_say(tmp_path):
     root = tmp_path / "ablation"
     root.mkdir()
+    anchor_lab = root / "with-kkanbu"
+    stopped = sigterm_during_the_first_anchor_job(root, anchor_lab)
+
     (root / "STOP").touch()  # the graceful stop: checked after each arm's batch
     first = nodrift_cli("ablation", "--lab", str(root), *RUN, timeout=1500)
     assert first.returncode == 0, first.stderr[-3000:]
@@ -28,6 +39,15 @@ def test_a_tiny_ablation_stops_resumes_and_reports_what_its_records_say(tmp_path
         ("pil-control", "with-kkanbu", 1)]
     assert not (root / "without-kkanbu" / "cards.db").exists() or not open_lab_store(
         root / "without-kkanbu").list_cards().items  # the second arm has not started
+    # the anchor card the SIGTERM interrupted was continued, not recreated: each stopped job relaunched
+    # unchanged after its debug note, every job of the card succeeded
+    assert "continues the unfinished anchor card" in first.stderr
+    notes = {n.job_id: n.text for n in open_lab_store(anchor_lab).get("pil-control-anchor").results.debug_notes}
+    jobs = JobQueue(anchor_lab).list(card_id="pil-control-anchor")[0]
+    assert {j.state for j in jobs} == {"succeeded"}
+    for job_id in stopped:
+        assert "stopped" in notes[job_id] and "relaunched unchanged" in notes[job_id]
+    assert max(j.attempts for j in jobs if j.id in stopped) == 2  # the job the stop ended ran again
 
     (root / "STOP").unlink()
     second = nodrift_cli("ablation", "--lab", str(root), *RUN, timeout=1500)
@@ -89,3 +109,27 @@ def test_a_tiny_ablation_stops_resumes_and_reports_what_its_records_say(tmp_path
     assert report["arms"]["without-kkanbu"]["advice_audit"] is None
     page = (out / "ablation-report.html").read_text()
     assert "data:image/png;base64," in page and "Envelope audit" in page and "Search–report gap" in page
+
+
+def sigterm_during_the_first_anchor_job(root, anchor_lab) -> list[str]:
+    """Start the ablation, SIGTERM it while the first anchor's first job runs; the failed or cancelled jobs."""
+    run = subprocess.Popen([sys.executable, "-m", "servers.cli", "ablation", "--lab", str(root), *RUN], cwd=ROOT,
+                           stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True,
+                           env={**os.environ, "PYTHONPATH": str(ROOT)})
+    try:
+        deadline, job = time.monotonic() + 300, None
+        while job is None and time.monotonic() < deadline and run.poll() is None:
+            worker = next((p for p, cmd in children(run.pid) if "navlab.lab.jobs.worker" in cmd), None)
+            job = next((p for p, _ in children(worker)), None) if worker else None
+            time.sleep(0.2)
+        assert job is not None, f"the ablation never ran a job: {run.poll()} {run.stderr.read()[-2000:]}"
+        run.send_signal(signal.SIGTERM)
+        assert run.wait(timeout=60) == 130
+    finally:
+        if run.poll() is None:
+            run.kill()
+    assert open_lab_store(anchor_lab).get_stream("pil-control").anchor is None  # stopped before it was set
+    stopped = [j.id for j in JobQueue(anchor_lab).list(card_id="pil-control-anchor")[0]
+               if j.state in ("failed", "cancelled")]
+    assert stopped, "the stop left no failed job to relaunch"
+    return stopped
