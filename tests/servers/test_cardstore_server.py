@@ -50,6 +50,7 @@ class Lab:
 
 
 @pytest.mark.parametrize("era", ERAS)
+@pytest.mark.slow
 async def test_card_lifecycle_across_roles(lab, era):
     L = Lab(lab, era)
     await L.ok("operator", "stream_create", spec={"name": "pil-control", "paradigm": "PIL control",

@@ -127,6 +127,7 @@ def test_with_kkanbu_the_export_asks_for_a_profile_to_freeze(tmp_path):
     assert not (tmp_path / ".mcp.json").exists()
 
 
+@pytest.mark.slow
 async def test_mcp_run_loads_each_server_for_a_role(tmp_path):
     for server, role, expected in (("cardstore", "experiment-starter", "card_write_planning"),
                                    ("kkanbu", "brainstormer", "kkanbu_answer"),
@@ -148,6 +149,7 @@ async def test_mcp_run_loads_each_server_for_a_role(tmp_path):
     ("kkanbu", "websearcher", "kkanbu_answer", "kkanbu_learn"),
     ("navlab", "maintainer", "nav_launch", "nav_review"),
 ])
+@pytest.mark.slow
 def test_inspector_session_against_each_server(tmp_path, server, role, present, absent):
     env = ("--cwd", str(ROOT))
     new_lab(tmp_path / "lab")

@@ -149,6 +149,7 @@ def test_token_for_unknown_role(lab):
                           "--lab", str(lab)), "unknown role 'wizard'")
 
 
+@pytest.mark.slow
 def test_token_list_never_shows_tokens_and_revoke_of_unknown_id(lab):
     made = demo_cli("--manifest", str(DEMO_MANIFEST), "token", "create", "--role", "writer", "--lab", str(lab))
     token = made.stdout.strip()
@@ -158,6 +159,7 @@ def test_token_list_never_shows_tokens_and_revoke_of_unknown_id(lab):
     assert_fails(demo_cli("token", "revoke", "ndt_ffffffff", "--lab", str(lab)), "no token with id 'ffffffff'")
 
 
+@pytest.mark.slow
 def test_audit_cli_filters_and_prints_json(lab):
     from mcp import StdioServerParameters  # noqa: F401  (the stdio test covers the transport)
     import anyio

@@ -164,6 +164,7 @@ async def test_bad_input_is_a_clear_error_and_changes_nothing(lab):
     assert after == before
 
 
+@pytest.mark.slow
 async def test_cli_loads_freezes_and_serves_a_frozen_snapshot_over_stdio(lab):
     import sys
 

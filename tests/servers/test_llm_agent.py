@@ -40,6 +40,7 @@ async def brainstormer(lab, stack: AsyncExitStack, standin: StandIn, provider: s
 
 
 @pytest.mark.parametrize("provider", ["anthropic", "openai"])
+@pytest.mark.slow
 async def test_refused_call_reaches_the_agent_and_every_call_carries_its_role(lab, provider):
     def policy(request: dict) -> Turn:
         results = last_tool_results(request)
@@ -169,6 +170,7 @@ async def test_kkanbu_server_answers_with_the_model_the_lab_configures(lab):
 
 
 
+@pytest.mark.slow
 def test_a_model_that_cannot_be_reached_stops_the_loop_with_its_own_message(lab):
     """The error raised inside the loop, not an ExceptionGroup nested once per open MCP client."""
     from servers.agents.batch_tasks import LLM_ROLES

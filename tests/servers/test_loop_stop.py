@@ -40,6 +40,7 @@ def alive(pid: int) -> bool:
 
 
 @pytest.mark.parametrize("sig", [signal.SIGTERM, signal.SIGINT])
+@pytest.mark.slow
 def test_a_signalled_demo_stops_its_worker_and_the_running_job(tmp_path, sig):
     demo = subprocess.Popen([sys.executable, "-m", "servers.cli", "demo", "--lab", str(tmp_path / "lab"),
                              "--scale", "tiny", "--no-replicates"], cwd=ROOT, stdin=subprocess.DEVNULL,

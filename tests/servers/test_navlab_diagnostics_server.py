@@ -41,6 +41,7 @@ def png_of(result) -> bytes:
     return base64.b64decode(image.data)
 
 
+@pytest.mark.slow
 async def test_diagnose_result_and_images(lab, registry):
     make_card(lab)
     R = Roles(lab, "auto")

@@ -149,6 +149,7 @@ async def test_config_time_refusals_name_the_problem(lab):
     assert config["config"].get("frozen") is None and config["config"]["filters"] == []  # nothing was written
 
 
+@pytest.mark.slow
 async def test_a_worker_runs_the_inference_time_evaluation(lab):
     """The same evaluate job in a worker's own job process (the server never loads the checkpoint)."""
     store, queue, train, job = await launched_inference_card(lab)

@@ -75,6 +75,7 @@ def test_a_job_killed_on_the_node_fails_with_the_schedulers_reason(slurm_lab):
     assert f"on node {NODE}" in error and "without the job recording a result" in error
 
 
+@pytest.mark.slow
 def test_a_job_outlives_slurmd_stopped_and_restarted(slurm_lab, slurm_cluster):
     queue = JobQueue(slurm_lab)
     job = queue.submit("test-sleep", {"seconds": 8}, card_id="c-1")
@@ -133,6 +134,7 @@ def test_a_second_node_failure_fails_the_job_with_the_reason(slurm_lab):
     assert "ended NODE_FAIL on node" in done.error and "requeued once already" in done.error, done.error
 
 
+@pytest.mark.slow
 def test_a_job_the_scheduler_lost_does_not_stay_running(slurm_lab, slurm_cluster):
     queue = JobQueue(slurm_lab)
     job = queue.submit("test-sleep", {"seconds": 120}, card_id="c-1")

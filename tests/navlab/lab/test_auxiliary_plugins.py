@@ -107,6 +107,7 @@ def nan(scale=1.0):
 
 
 @pytest.mark.skipif(not Path(sandbox.BWRAP).is_file(), reason="the shape check runs only in the bubblewrap jail")
+@pytest.mark.slow
 def test_the_jailed_check_runs_auxiliaries_with_the_cards_params_and_names_each_wrong_one(tmp_path):
     ws = tmp_path / "ws"
     (ws / "plugins").mkdir(parents=True)

@@ -121,6 +121,7 @@ def nan(step):
 
 
 @pytest.mark.skipif(not Path(sandbox.BWRAP).is_file(), reason="the shape check runs only in the bubblewrap jail")
+@pytest.mark.slow
 def test_the_jailed_shape_check_passes_the_examples_and_names_each_wrong_plugin(tmp_path):
     (tmp_path / "ws" / "plugins").mkdir(parents=True)
     for path in EXAMPLES.glob("*.py"):

@@ -180,6 +180,7 @@ def nan_nudge():
 
 
 @pytest.mark.skipif(not Path(sandbox.BWRAP).is_file(), reason="the shape check runs only in the bubblewrap jail")
+@pytest.mark.slow
 def test_the_jailed_shape_check_passes_the_example_heads_and_names_each_wrong_one(tmp_path):
     (tmp_path / "ws" / "plugins").mkdir(parents=True)
     for name in ("lateral_nudge.py", "mlp_command_head.py"):

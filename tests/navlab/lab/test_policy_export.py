@@ -49,6 +49,8 @@ import numpy as np
 
 from navlab.lab.components import register
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 
 @register("encoder", "host-peek")
 def factory():

@@ -164,6 +164,8 @@ BAD = '''
 import jax.numpy as jnp
 from navlab.lab.components import register
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 @register("critic_feature", "flat-clearance")
 def flat():
     return lambda q: q["clearance"]            # [B], not [B, k]

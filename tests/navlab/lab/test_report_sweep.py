@@ -36,6 +36,7 @@ def test_lab_init_draws_a_private_report_seed_once(tmp_path):
         report_sweep.seed(lab)
 
 
+@pytest.mark.slow
 def test_results_come_from_the_report_sweep_with_the_search_composite_and_gap(tmp_path):
     from navlab.lab import trainers
     from navlab.sim.evaluation import evaluate, forests_hash

@@ -119,6 +119,7 @@ def test_a_plugin_cannot_reach_a_listener_on_localhost(lab):
     listener.close()
 
 
+@pytest.mark.slow
 def test_fork_bomb_and_unbounded_allocation_are_stopped_by_the_limits(lab):
     before = lab_state(lab)
     plugin(lab, "import os\nwhile True:\n    os.fork()\n", "bomb.py")
@@ -285,6 +286,7 @@ def probe(subject):
 '''
 
 
+@pytest.mark.slow
 def test_a_diagnose_job_with_a_promoted_toolkit_file_runs_jailed(lab):
     from navlab.lab.toolkit import Toolkit
     from tests.navlab.diag_support import finished_train_job, tiny_config

@@ -15,6 +15,8 @@ from navlab.sim.bodies.go1 import Go1Config
 from navlab.sim.errors import CommandRangeError, Go1PolicyError
 from navlab.sim.bodies import go1_weights as wlib
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 
 @pytest.fixture(scope="module")
 def policy_path(tmp_path_factory):

@@ -19,6 +19,7 @@ def test_command_sampling_covers_zero_yaw_and_the_box():
     assert np.abs(cmds[:, 1]).max() <= 0.6 and np.abs(cmds[:, 2]).max() <= 1.2
 
 
+@pytest.mark.slow
 def test_joystick_env_steps_finite_with_named_reward_terms():
     env = JoystickEnv()
 

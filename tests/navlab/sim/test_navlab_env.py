@@ -8,6 +8,8 @@ from navlab.sim.config import default_config, max_trees_for, validate_density
 from navlab.sim.env import COLLISION, INVALID_ACTION, RUNNING
 from navlab.sim.errors import DensityError, UnknownBodyError
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 
 def test_same_key_same_episode(env, jit_reset):
     keys = jax.random.split(jax.random.PRNGKey(7), 4)

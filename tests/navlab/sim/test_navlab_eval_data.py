@@ -5,6 +5,8 @@ import pytest
 from navlab.sim import datasets, evaluation
 from navlab.sim.errors import DatasetError, EpisodesError, PolicyError, DensityError
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 # sha256 of the fixed evaluation episodes (6 densities x 100, NumPy PCG64 seed EVAL_SEED): the same on
 # every backend and jax version; it changes only if the sampler, the seed or the padding changes.
 FORESTS_HASH = "ce689d6c42417df8ed38c745cea4cab4a1024d137d972d48476295fcdd070f7e"

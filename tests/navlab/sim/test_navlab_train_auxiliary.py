@@ -48,6 +48,7 @@ def small(cfg, terms=()):
                                warmup_steps=2, loop=LoopConfig(total_steps=60, steps_per_chunk=20), auxiliary=terms)
 
 
+@pytest.mark.slow
 def test_bc_trains_the_auxiliary_beside_the_network_logs_it_and_saves_only_the_policy(registered):
     trainer = bc.make_trainer(small(bc.default_config(), (AuxTerm("probe", 1.0),)), bc_data())
     start = trainer.init(jax.random.PRNGKey(0))
@@ -61,6 +62,7 @@ def test_bc_trains_the_auxiliary_beside_the_network_logs_it_and_saves_only_the_p
     assert result.params["net"]["mlp"][0]["w"].shape == (75, 32)
 
 
+@pytest.mark.slow
 def test_a_zero_weight_auxiliary_leaves_the_network_as_without_one(registered):
     plain = fit(bc.make_trainer(small(bc.default_config()), bc_data()), jax.random.PRNGKey(3))
     zero = fit(bc.make_trainer(small(bc.default_config(), (AuxTerm("probe", 0.0),)), bc_data()), jax.random.PRNGKey(3))
@@ -87,6 +89,7 @@ def test_an_unregistered_auxiliary_is_refused_naming_it():
         bc.make_trainer(small(bc.default_config(), (AuxTerm("nope", 1.0),)), bc_data())
 
 
+@pytest.mark.slow
 def test_iql_actor_reads_a_plugin_encoder_and_its_checkpoint_carries_it(tmp_path):
     def init(key, obs_dim):
         return {"w": jax.random.normal(key, (obs_dim, 8)) * 0.1}

@@ -24,6 +24,7 @@ def _state(spec=SPEC, seed=0):
     return {"params": params, "opt": opt_state, "step": jnp.array(7, jnp.int32)}
 
 
+@pytest.mark.slow
 def test_round_trip_exact(tmp_path):
     state = _state()
     digest = save_checkpoint(tmp_path / "c.npz", state, kind="bc", network=SPEC, config={"lr": 1e-3},

@@ -111,6 +111,7 @@ def test_filter_configs_import_no_jax():
     assert done.returncode == 0 and done.stdout.strip() == "[]", done.stderr
 
 
+@pytest.mark.slow
 def test_one_observation_as_the_evaluation_passes_it():
     """The evaluation calls a policy on one observation [75] (vmapped); the filter gives each row's answer."""
     obs, cmd = _random_case(3, n=4)

@@ -32,6 +32,7 @@ def test_unit_command_round_trip():
 @pytest.mark.parametrize("head,shape", [("command", (5, 3)), ("categorical", (5, 3, 7)),
                                         ("waypoints", (5, 10, 2)), ("scalar", (5,))])
 @pytest.mark.parametrize("encoder", ["mlp", "attention"])
+@pytest.mark.slow
 def test_head_shapes(head, shape, encoder):
     spec = nets.NetworkSpec(hidden=(16,), head=head, n_bins=7, encoder=encoder)
     net = nets.make_network(spec)
@@ -59,6 +60,7 @@ def test_critic_takes_action():
         net.apply(p, OBS)
 
 
+@pytest.mark.slow
 def test_attention_gate_exposed_and_uses_positional_code():
     spec = nets.NetworkSpec(hidden=(16,), encoder="attention")
     net = nets.make_network(spec)

@@ -43,6 +43,7 @@ def _expert_unit(obs):
     return command_to_unit(cmd)
 
 
+@pytest.mark.slow
 def test_ppo_learns_contextual_bandit_and_privileged_critic_shapes():
     s = dict(hidden=(32, 32))
     cfg = dataclasses.replace(ppo.default_config(), policy=NetworkSpec(head="gaussian", **s),
@@ -124,6 +125,7 @@ def random_baseline():
     return evaluate(random_policy, {}, episodes=EVAL_EPISODES)
 
 
+@pytest.mark.slow
 def test_reward_terms_sum_as_configured():
     from navlab import make_env
     from navlab.sim.config import default_config as env_default

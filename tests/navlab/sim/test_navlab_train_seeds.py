@@ -44,6 +44,7 @@ def _assert_same(single, multi, rtol=1e-4, atol=1e-5):
         np.testing.assert_allclose(np.asarray(b), np.asarray(a), rtol=rtol, atol=atol)
 
 
+@pytest.mark.slow
 def test_bc_seeds_equal_their_single_runs_and_stop_on_their_own():
     cfg = dataclasses.replace(bc.default_config(), network=NetworkSpec(hidden=(32, 32)), warmup_steps=10,
                               learning_rate=3e-3, batch_size=32, val_fraction=0.2,
@@ -79,6 +80,7 @@ def test_iql_seeds_equal_their_single_runs():
         _assert_same(single, multi, rtol=2e-4, atol=2e-5)
 
 
+@pytest.mark.slow
 def test_cancel_stops_every_seed():
     cfg = dataclasses.replace(bc.default_config(), network=NetworkSpec(hidden=(16,)), warmup_steps=5, batch_size=32,
                               loop=LoopConfig(total_steps=1000, steps_per_chunk=20, patience=100))

@@ -76,6 +76,7 @@ def test_schedule_warmup_then_cosine():
     assert float(s(1100)) == pytest.approx(1e-5)
 
 
+@pytest.mark.slow
 def test_bc_fits_expert_held_out(capsys):
     trainer = bc.make_trainer(bc_config(), BC_DATA)
     reports = []
@@ -94,6 +95,7 @@ def test_bc_fits_expert_held_out(capsys):
     assert float(np.mean(np.sum((np.asarray(cmd) - expert(test_obs)) ** 2, -1))) < 0.1 * baseline
 
 
+@pytest.mark.slow
 def test_bc_categorical_head_learns():
     cfg = bc_config(network=NetworkSpec(hidden=(32, 32), head="categorical", n_bins=11),
                     loop=LoopConfig(total_steps=600, steps_per_chunk=300, patience=20))
@@ -106,6 +108,7 @@ def test_bc_categorical_head_learns():
     assert float(np.mean(np.sum((cmd - expert(test_obs)) ** 2, -1))) < 0.3 * baseline
 
 
+@pytest.mark.slow
 def test_trajectory_fits_waypoints_and_pure_pursuit_steers():
     obs = make_obs(3000, seed=1)
     data = {"obs": obs, "waypoints": expert_waypoints(obs)}
@@ -186,6 +189,7 @@ def test_iql_beats_behaviour_cloning_and_random_on_mixed_data(capsys):
     assert e_iql < 0.7 * e_bc and e_iql < 0.25 * e_rand
 
 
+@pytest.mark.slow
 def test_iql_reward_from_terms_and_checkpoint(tmp_path):
     n = 600
     obs = make_obs(n)
@@ -208,6 +212,7 @@ def _leaves_equal(a, b):
                for x, y in zip(jax.tree_util.tree_leaves(a), jax.tree_util.tree_leaves(b)))
 
 
+@pytest.mark.slow
 def test_resume_is_bit_identical_and_matches_pure_train(tmp_path):
     cfg = bc_config(val_fraction=0.0, batch_size=64,
                     loop=LoopConfig(total_steps=300, steps_per_chunk=50, checkpoint_every_chunks=2))
@@ -240,6 +245,7 @@ def test_cancel_and_early_stopping():
     assert int(res.state.step) == 100 and int(res.last_state.step) == 300
 
 
+@pytest.mark.slow
 def test_nan_loss_stops_and_keeps_last_good_checkpoint(tmp_path):
     trainer = bc.make_trainer(bc_config(loop=LoopConfig(total_steps=500, steps_per_chunk=50,
                                                         checkpoint_every_chunks=100)), BC_DATA)

@@ -8,6 +8,8 @@ from __future__ import annotations
 import subprocess
 import sys
 
+import pytest
+
 from navlab.lab.processes import child_env
 
 PROBE = r'''
@@ -46,6 +48,7 @@ print(len(names), "modules", state.obs.shape)
 '''
 
 
+@pytest.mark.slow
 def test_every_simulation_module_imports_and_runs_without_the_lab_or_server_stack(tmp_path):
     done = subprocess.run([sys.executable, "-c", PROBE], capture_output=True, text=True, timeout=300, cwd=tmp_path,
                           env=child_env(JAX_PLATFORMS="cpu"))

@@ -50,6 +50,7 @@ def _check_rows(record: dict, trainers: list[str], precisions: list[str]) -> Non
     assert record["machine"]["platform"] == "cpu" and record["peaks_tflops_dense"] is None
 
 
+@pytest.mark.slow
 def test_tiny_bc_run_writes_a_row_with_flops_and_time(tmp_path):
     record = _run(tmp_path, "--only", "bc", "--precision", "default")
     _check_rows(record, ["bc"], ["default"])
