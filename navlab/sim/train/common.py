@@ -352,6 +352,157 @@ def _finite(metrics: dict) -> bool:
     return all(bool(np.all(np.isfinite(np.asarray(v)))) for v in metrics.values())
 
 
+@dataclasses.dataclass
+class SeedRun:
+    """One seed's loop bookkeeping in :func:`host_loop` (what :func:`fit` checkpoints and resumes)."""
+
+    best_val: float | None = None
+    best_step: int = 0
+    bad: int = 0
+    steps: int = 0
+    stop_reason: str = "completed"
+    history: list = dataclasses.field(default_factory=list)
+    active: bool = True
+
+
+class Lanes(Protocol):
+    """The seeds' states as :func:`host_loop` drives them: ``states`` and ``best`` (one seed's state for
+    :func:`fit`, stacked on a leading seed axis for ``fit_seeds``)."""
+
+    states: Any
+    best: Any
+
+    def advance(self, chunk: int, active: np.ndarray) -> tuple[list[dict], np.ndarray]:
+        """Run chunk ``chunk`` on the active seeds; a seed whose metrics are not all finite keeps its
+        state. Returns (each seed's metrics {name: [K]} on the host, finite [S] bool)."""
+
+    def val_losses(self) -> np.ndarray:
+        """[S] held-out loss of every seed's current state (only called when the trainer evaluates)."""
+
+    def keep_best(self, improved: np.ndarray) -> None:
+        """``best`` := ``states`` for the seeds marked in ``improved`` [S]."""
+
+
+class _OneSeed:
+    """:func:`fit`'s lanes: one seed's state as the trainer makes it, no seed axis."""
+
+    def __init__(self, trainer: Trainer, key: jax.Array, state: Any, best: Any):
+        self.trainer, self.key, self.states, self.best = trainer, key, state, best
+
+    def advance(self, chunk: int, active: np.ndarray) -> tuple[list[dict], np.ndarray]:
+        t = self.trainer
+        new, metrics = t.train_chunk(self.states, jax.random.fold_in(self.key, chunk), t.data)
+        metrics = jax.device_get(metrics)
+        finite = _finite(metrics)
+        if finite:
+            self.states = new
+        return [metrics], np.array([finite])
+
+    def val_losses(self) -> np.ndarray:
+        return np.array([float(jax.device_get(self.trainer.evaluate(self.states, self.trainer.eval_data))["val_loss"])])
+
+    def keep_best(self, improved: np.ndarray) -> None:
+        if improved[0]:
+            self.best = self.states
+
+
+#: host_loop's stop reason of a seed whose loss turned non-finite (when its on_non_finite hook returns)
+STOP_NON_FINITE = "non_finite"
+
+
+def host_loop(trainer: Trainer, lanes: Lanes, runs: list[SeedRun], *, progress: ProgressCallback | None = None,
+              chunk0: int = 0, max_chunks: int | None = None, per_seed_report: bool = False,
+              on_non_finite: Callable[[int, int, dict, float | None], None] | None = None,
+              after_chunk: Callable[[int, bool], None] | None = None) -> None:
+    """THE host loop of :func:`fit` and ``fit_seeds``: chunks ``chunk0 …`` of every active seed until each
+    has finished, early-stopped (its own held-out loss), been cancelled (progress returned True: every
+    seed) or, with ``max_chunks``, been interrupted after that many chunks of this call.
+
+    Updates ``runs`` (one per seed) and ``lanes`` in place. A seed whose chunk metrics or held-out loss
+    is non-finite calls ``on_non_finite(seed, chunk, metrics, val)`` (which may raise), then stops with
+    :data:`STOP_NON_FINITE` keeping its last good state. ``after_chunk(chunk, final)`` runs after each
+    chunk of a single seed (``final``: it stopped or finished), for :func:`fit`'s checkpoints.
+    ``per_seed_report``: the progress report's metrics are ``seeds_active`` and ``loss/seed<i>`` (else the
+    single seed's metric means).
+    """
+    loop = trainer.loop
+    t0 = time.perf_counter()
+    rate_hist: list[float] = []
+    for chunk in range(chunk0, loop.n_chunks):
+        active = np.array([r.active for r in runs])
+        if not active.any():
+            break
+        if max_chunks is not None and chunk - chunk0 >= max_chunks:
+            for r in runs:
+                if r.active:
+                    r.active, r.stop_reason = False, "interrupted"
+            break
+        tc = time.perf_counter()
+        metrics, finite = lanes.advance(chunk, active)
+        dt = time.perf_counter() - tc
+        step = (chunk + 1) * loop.steps_per_chunk
+        for i in np.flatnonzero(active & ~finite):  # the chunk kept its last good state
+            if on_non_finite is not None:
+                on_non_finite(int(i), chunk, metrics[i], None)
+            runs[i].active, runs[i].stop_reason = False, STOP_NON_FINITE
+        ran = np.array([r.active for r in runs])  # seeds whose state advanced this chunk
+        if chunk > chunk0 or loop.n_chunks - chunk0 == 1:
+            rate_hist.append(loop.steps_per_chunk / max(dt, 1e-9))
+        vals = lanes.val_losses() if trainer.evaluate is not None and ran.any() else None
+        improved = np.zeros(len(runs), bool)
+        for i in np.flatnonzero(ran):
+            r = runs[i]
+            r.steps = step
+            val = None
+            if vals is not None:
+                val = float(vals[i])
+                if not math.isfinite(val):
+                    if on_non_finite is not None:
+                        on_non_finite(int(i), chunk, metrics[i], val)
+                    r.active, r.stop_reason = False, STOP_NON_FINITE
+                elif r.best_val is None or val < r.best_val - loop.min_delta:
+                    r.best_val, r.best_step, r.bad, improved[i] = val, step, 0, True
+                else:
+                    r.bad += 1
+            else:
+                r.best_step, improved[i] = step, True
+            means = {k: float(np.mean(np.asarray(v))) for k, v in metrics[i].items()}
+            # auxiliary losses stay in the run's history (and so in the train job's result): a design reads them
+            r.history.append({"step": step, "loss": means["loss"], "val_loss": val,
+                              **{k: v for k, v in means.items() if k.startswith("aux/")}})
+        if improved.any():
+            lanes.keep_best(improved)
+        cancelled = False
+        if progress is not None and ran.any():
+            idx = np.flatnonzero(ran)
+            seed_losses = {f"loss/seed{i}": runs[i].history[-1]["loss"] for i in idx}
+            finite_vals = [runs[i].history[-1]["val_loss"] for i in idx if runs[i].history[-1]["val_loss"] is not None]
+            bests = [r.best_val for r in runs if r.best_val is not None]
+            steps_per_s = float(np.median(rate_hist)) if rate_hist else 0.0
+            remaining = (loop.n_chunks - chunk - 1) * loop.steps_per_chunk
+            report_metrics = ({"seeds_active": float(len(idx)), **seed_losses} if per_seed_report else
+                              {k: float(np.mean(np.asarray(v))) for k, v in metrics[idx[0]].items()})
+            report = ProgressReport(
+                kind=trainer.kind, step=step, total_steps=loop.n_chunks * loop.steps_per_chunk,
+                loss=float(np.mean(list(seed_losses.values()))),
+                val_loss=float(np.mean(finite_vals)) if finite_vals else None,
+                best_val_loss=min(bests) if bests else None,
+                samples_per_s=steps_per_s * trainer.samples_per_step * len(idx),
+                elapsed_s=time.perf_counter() - t0,
+                eta_s=remaining / steps_per_s if steps_per_s else float("nan"),
+                metrics=report_metrics)
+            cancelled = bool(progress(report))
+        for r in runs:  # a seed stopped above (non-finite) keeps its reason
+            if not r.active:
+                continue
+            if trainer.evaluate is not None and r.bad >= loop.patience:
+                r.active, r.stop_reason = False, "early_stopping"
+            elif cancelled:
+                r.active, r.stop_reason = False, "cancelled"
+        if after_chunk is not None:
+            after_chunk(chunk, not runs[0].active or chunk + 1 == loop.n_chunks)
+
+
 def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None = None,
         checkpoint_dir: str | Path | None = None, resume: bool = False,
         max_chunks: int | None = None) -> TrainResult:
@@ -363,12 +514,14 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
     from it, bit-identically. max_chunks: stop after this many chunks *of this call* (used to
     simulate an interruption). A non-finite loss raises :class:`NonFiniteLossError` after writing
     the last good state (if a checkpoint_dir was given); the error carries it as ``last_good_state``.
+
+    The loop is :func:`host_loop` with one seed; what only ``fit`` does is here: checkpoints, resume,
+    and raising on a non-finite loss.
     """
     loop = trainer.loop.validate()
     ckpt_path = Path(checkpoint_dir) / CHECKPOINT_NAME if checkpoint_dir is not None else None
     state = trainer.init(jax.random.fold_in(key, INIT_FOLD))
-    best_state, best_val, best_step, bad, chunk0, history = state, None, 0, 0, 0, []
-    resumed_reason = "completed"
+    best_state, run, chunk0 = state, SeedRun(), 0
     if resume:
         if ckpt_path is None or not ckpt_path.is_file():
             raise ConfigError(f"resume=True needs an existing checkpoint at {str(ckpt_path)!r}; "
@@ -377,96 +530,56 @@ def fit(trainer: Trainer, key: jax.Array, *, progress: ProgressCallback | None =
                              network=trainer.network, config=trainer.config)
         state, best_state = ck.state["state"], ck.state["best"]
         lp = ck.metrics["loop"]
-        chunk0, best_val, best_step, bad, history = (lp["chunk"], lp["best_val"], lp["best_step"],
-                                                     lp["bad"], lp["history"])
+        chunk0 = lp["chunk"]
+        run = SeedRun(best_val=lp["best_val"], best_step=lp["best_step"], bad=lp["bad"], history=lp["history"])
         if lp.get("stop_reason") in ("early_stopping", "completed"):  # a cancelled run continues
             chunk0 = loop.n_chunks  # nothing left to do
-            resumed_reason = lp["stop_reason"]
+            run.stop_reason = lp["stop_reason"]
+    run.steps = chunk0 * loop.steps_per_chunk
+    lanes = _OneSeed(trainer, key, state, best_state)
     t0 = time.perf_counter()
-    steps_done = chunk0 * loop.steps_per_chunk
-    stop_reason = resumed_reason
-    rate_hist: list[float] = []
-    chunk = chunk0
+    last_saved = chunk0
 
     def save(chunk_idx: int, good_state, reason: str | None) -> None:
         if ckpt_path is None:
             return
-        loop_meta = {"chunk": chunk_idx, "best_val": best_val, "best_step": best_step, "bad": bad,
-                     "history": history, "stop_reason": reason}
-        save_checkpoint(ckpt_path, {"state": good_state, "best": best_state}, kind=trainer.kind,
+        loop_meta = {"chunk": chunk_idx, "best_val": run.best_val, "best_step": run.best_step, "bad": run.bad,
+                     "history": run.history, "stop_reason": reason}
+        save_checkpoint(ckpt_path, {"state": good_state, "best": lanes.best}, kind=trainer.kind,
                         network=trainer.network, config=trainer.config, metrics={"loop": loop_meta})
 
-    last_saved = chunk0
-    for chunk in range(chunk0, loop.n_chunks):
-        if max_chunks is not None and chunk - chunk0 >= max_chunks:
-            stop_reason = "interrupted"
-            break
-        tc = time.perf_counter()
-        new_state, metrics = trainer.train_chunk(state, jax.random.fold_in(key, chunk), trainer.data)
-        metrics = jax.device_get(metrics)
-        dt = time.perf_counter() - tc
+    def on_non_finite(_seed: int, chunk: int, metrics: dict, val: float | None) -> None:
         step = (chunk + 1) * loop.steps_per_chunk
-        if not _finite(metrics):
-            if chunk != last_saved or ckpt_path is None or not ckpt_path.is_file():
-                save(chunk, state, "non_finite")
-            where = (f"the last good state (step {chunk * loop.steps_per_chunk}) was written to "
-                     f"{str(ckpt_path)!r}" if ckpt_path else
-                     "the last good state is attached to this error as .last_good_state")
-            bad_names = sorted(k for k, v in metrics.items() if not np.all(np.isfinite(np.asarray(v))))
-            err = NonFiniteLossError(
-                f"{trainer.kind}: non-finite {bad_names} between steps {chunk * loop.steps_per_chunk} "
-                f"and {step}; the run was stopped and {where}. Lower the learning rate "
-                f"(now {getattr(trainer.config, 'learning_rate', '?')}) or check the data, then restart.")
-            err.last_good_state = state
-            err.step = chunk * loop.steps_per_chunk
-            raise err
-        state = new_state
-        steps_done = step
-        if chunk > chunk0 or loop.n_chunks - chunk0 == 1:
-            rate_hist.append(loop.steps_per_chunk / max(dt, 1e-9))
-        val = None
-        if trainer.evaluate is not None:
-            val = float(jax.device_get(trainer.evaluate(state, trainer.eval_data))["val_loss"])
-            if not math.isfinite(val):
-                raise NonFiniteLossError(f"{trainer.kind}: held-out loss became {val} at step {step}; "
-                                         f"lower the learning rate and restart")
-            if best_val is None or val < best_val - loop.min_delta:
-                best_val, best_step, best_state, bad = val, step, state, 0
-            else:
-                bad += 1
-        else:
-            best_state, best_step = state, step
-        means = {k: float(np.mean(np.asarray(v))) for k, v in metrics.items()}
-        loss = means["loss"]
-        # auxiliary losses stay in the run's history (and so in the train job's result): a design reads them
-        entry = {"step": step, "loss": loss, "val_loss": val,
-                 **{k: v for k, v in means.items() if k.startswith("aux/")}}
-        history.append(entry)
-        steps_per_s = float(np.median(rate_hist)) if rate_hist else 0.0
-        remaining = (loop.n_chunks - chunk - 1) * loop.steps_per_chunk
-        report = ProgressReport(
-            kind=trainer.kind, step=step, total_steps=loop.n_chunks * loop.steps_per_chunk, loss=loss,
-            val_loss=val, best_val_loss=best_val, samples_per_s=steps_per_s * trainer.samples_per_step,
-            elapsed_s=time.perf_counter() - t0,
-            eta_s=remaining / steps_per_s if steps_per_s else float("nan"),
-            metrics=means)
-        cancelled = bool(progress(report)) if progress is not None else False
-        early = trainer.evaluate is not None and bad >= loop.patience
-        done = chunk + 1 == loop.n_chunks
-        if early:
-            stop_reason = "early_stopping"
-        elif cancelled:
-            stop_reason = "cancelled"
-        if early or cancelled or done or (chunk + 1 - chunk0) % loop.checkpoint_every_chunks == 0:
-            save(chunk + 1, state, stop_reason if (early or cancelled or done) else None)
+        if val is not None:
+            raise NonFiniteLossError(f"{trainer.kind}: held-out loss became {val} at step {step}; "
+                                     f"lower the learning rate and restart")
+        if chunk != last_saved or ckpt_path is None or not ckpt_path.is_file():
+            save(chunk, lanes.states, "non_finite")
+        where = (f"the last good state (step {chunk * loop.steps_per_chunk}) was written to "
+                 f"{str(ckpt_path)!r}" if ckpt_path else
+                 "the last good state is attached to this error as .last_good_state")
+        bad_names = sorted(k for k, v in metrics.items() if not np.all(np.isfinite(np.asarray(v))))
+        err = NonFiniteLossError(
+            f"{trainer.kind}: non-finite {bad_names} between steps {chunk * loop.steps_per_chunk} "
+            f"and {step}; the run was stopped and {where}. Lower the learning rate "
+            f"(now {getattr(trainer.config, 'learning_rate', '?')}) or check the data, then restart.")
+        err.last_good_state = lanes.states
+        err.step = chunk * loop.steps_per_chunk
+        raise err
+
+    def after_chunk(chunk: int, final: bool) -> None:
+        nonlocal last_saved
+        if final or (chunk + 1 - chunk0) % loop.checkpoint_every_chunks == 0:
+            save(chunk + 1, lanes.states, run.stop_reason if final else None)
             last_saved = chunk + 1
-        if early or cancelled:
-            break
-    if stop_reason == "interrupted" and last_saved != chunk:
-        save(chunk, state, None)
-    return TrainResult(state=best_state, last_state=state, params=trainer.policy_params(best_state),
-                       stop_reason=stop_reason, steps=steps_done, best_step=best_step,
-                       best_val_loss=best_val, history=history, wall_s=time.perf_counter() - t0,
+
+    host_loop(trainer, lanes, [run], progress=progress, chunk0=chunk0, max_chunks=max_chunks,
+              on_non_finite=on_non_finite, after_chunk=after_chunk)
+    if run.stop_reason == "interrupted" and last_saved != chunk0 + max_chunks:
+        save(chunk0 + max_chunks, lanes.states, None)
+    return TrainResult(state=lanes.best, last_state=lanes.states, params=trainer.policy_params(lanes.best),
+                       stop_reason=run.stop_reason, steps=run.steps, best_step=run.best_step,
+                       best_val_loss=run.best_val, history=run.history, wall_s=time.perf_counter() - t0,
                        checkpoint=str(ckpt_path) if ckpt_path else None)
 
 
