@@ -50,7 +50,9 @@ def trace(lab_root: str | Path, card_id: str) -> str:
                  f"result class {card.result_class}")
     jobs, _ = queue.list(card_id=card_id, limit=1000)
     for job in reversed(jobs):
-        lines.append(f"4. job {job.id} {job.kind} seed {job.spec.get('seed', '-')}: {job.state}"
+        seed = (f"seeds {job.spec['seeds']}" if job.spec.get("seeds") is not None  # one train job of several seeds
+                else f"seed {job.spec.get('seed', '-')}")
+        lines.append(f"4. job {job.id} {job.kind} {seed}: {job.state}"
                      + (f" — {job.error}" if job.error else ""))
     for seed in card.results.seeds:
         p = seed.provenance

@@ -35,6 +35,7 @@ from typing import Any
 import numpy as np
 
 from navlab.lab.components import ComponentError, get, register
+from navlab.lab.replicates import seed_result
 from navlab.sim.config import EVAL_DENSITIES, default_config
 
 OUTCOME_NAMES = {0: "running", 1: "success", 2: "collision", 3: "timeout", 4: "fall", 5: "invalid_action"}
@@ -507,7 +508,7 @@ def run_diagnostic(ctx, loaded: list[str]) -> dict:
     component = get("diagnostic", name)
     check_params(component.factory, name, params)
     exp = ExperimentConfig.model_validate(spec["config"])
-    trained = ctx.result_of(spec["train_job"])
+    trained = seed_result(ctx.result_of(spec["train_job"]), spec.get("seed"))
     ctx.progress(0.02, f"loading {trained['checkpoint']}")
     policy_fn, policy_params, checkpoint_hash = load_policy(exp, trained["checkpoint"])
     ctx.run_dir.mkdir(parents=True, exist_ok=True)

@@ -16,6 +16,7 @@ import numpy as np
 from cards.errors import UnknownCard
 from cards.store import CardStore
 from navlab.lab.jobs import JobQueue
+from navlab.lab.replicates import seed_result
 from navlab.lab.workspace import ExperimentConfig, WorkspaceError
 
 RESULT_CLASS_TRAINED = "trained"
@@ -61,7 +62,7 @@ def resolve(cards: CardStore, queue: JobQueue, config: ExperimentConfig) -> dict
     except Exception:  # an unknown job id, or an evaluation that names no train job
         raise WorkspaceError(f"{where}: the evaluate job {record.provenance.job_id!r} recorded in the card's results "
                              "or its train job is not in this lab's queue; freeze a card trained in this lab") from None
-    checkpoint = Path((train.result or {}).get("checkpoint", ""))
+    checkpoint = Path(seed_result(train.result or {}, frozen.seed).get("checkpoint", ""))
     if train.state != "succeeded" or not checkpoint.is_file():
         raise WorkspaceError(f"{where}: train job {train.id} ({train.state}) has no checkpoint file "
                              f"{str(checkpoint) or '(none recorded)'}; name a seed whose checkpoint is still in the lab")

@@ -14,6 +14,7 @@ from pathlib import Path
 
 import numpy as np
 
+from navlab.lab.replicates import TOGETHER, seed_result, train_seeds, trains_together
 from navlab.lab.trainers import (install_plugins, load_policy, offline_data, online_env_config, plugin_refs,
                                  policy_spec, trainer_config, trainer_module)
 from navlab.lab.workspace import ONLINE, ExperimentConfig
@@ -56,21 +57,26 @@ def generate_data(ctx) -> dict:
 
 
 def train(ctx) -> dict:
-    """Train one seed of the card's configuration; the best policy is saved with its hash."""
+    """Train the card's configuration: one ``seed``, or several ``seeds`` as one program (see
+    `navlab.lab.replicates`); each seed's best policy is saved with its hash."""
     import jax
 
     from navlab.lab import components
-    from navlab.sim.checkpoints import save_checkpoint
     from navlab.sim.datasets import load_dataset
-    from navlab.sim.train.common import aux_logs, fit
+    from navlab.sim.train.common import fit
+    from navlab.sim.train.seeds import fit_seeds
 
     exp = ExperimentConfig.model_validate(ctx.spec["config"])
-    seed = int(ctx.spec["seed"])
+    seeds = train_seeds(ctx.spec)
+    together = ctx.spec.get("seeds") is not None
+    if not seeds or (together and not trains_together(exp)):
+        raise NavlabError(f"a train job of paradigm {exp.paradigm!r} needs one 'seed' (several 'seeds' train "
+                          f"together only for {', '.join(TOGETHER)}); its spec names {seeds or 'none'}")
     if ctx.spec.get("workspace"):
         components.load_plugins(Path(ctx.spec["workspace"]), ctx.spec.get("card_id") or "workspace")
     cfg = trainer_config(exp)
     if exp.paradigm == "dagger":
-        return _train_dagger(ctx, exp, cfg, seed)
+        return _train_dagger(ctx, exp, cfg, seeds[0])
     if exp.paradigm in ONLINE:  # no dataset: the trainer rolls out the environment itself
         trainer = trainer_module(exp.paradigm).make_trainer(cfg, env_config=online_env_config(exp))
     else:
@@ -79,16 +85,30 @@ def train(ctx) -> dict:
         trainer = trainer_module(exp.paradigm).make_trainer(cfg, data)
 
     def progress(report) -> bool:
+        active = (f" ({int(report.metrics['seeds_active'])}/{len(seeds)} seeds training)" if together else "")
         ctx.progress(report.step / report.total_steps,
                      f"step {report.step}/{report.total_steps} loss {report.loss:.4g}"
-                     + (f" val {report.val_loss:.4g}" if report.val_loss is not None else ""),
+                     + (f" val {report.val_loss:.4g}" if report.val_loss is not None else "") + active,
                      rate=report.samples_per_s)
         return False
 
-    result = fit(trainer, jax.random.PRNGKey(seed), progress=progress, checkpoint_dir=ctx.run_dir / "state")
-    path = ctx.run_dir / "policy.npz"
+    if not together:
+        result = fit(trainer, jax.random.PRNGKey(seeds[0]), progress=progress, checkpoint_dir=ctx.run_dir / "state")
+        return _saved_policy(ctx, exp, cfg, result, ctx.run_dir / "policy.npz")
+    results = fit_seeds(trainer, [jax.random.PRNGKey(s) for s in seeds], progress=progress)
+    per_seed = {str(s): _saved_policy(ctx, exp, cfg, r, ctx.run_dir / f"seed{s}" / "policy.npz")
+                for s, r in zip(seeds, results, strict=True)}
+    return {"seeds": seeds, "per_seed": per_seed, "wall_s": results[0].wall_s}
+
+
+def _saved_policy(ctx, exp: ExperimentConfig, cfg, result, path: Path) -> dict:
+    """One seed's best policy saved at ``path`` (an artefact) -> that seed's train result."""
+    from navlab.sim.checkpoints import save_checkpoint
+    from navlab.sim.train.common import aux_logs
+
     metrics = {"steps": result.steps, "best_step": result.best_step, "best_val_loss": result.best_val_loss,
                "stop_reason": result.stop_reason, "wall_s": result.wall_s, **aux_logs(result)}
+    path.parent.mkdir(parents=True, exist_ok=True)
     digest = save_checkpoint(path, result.params, kind=exp.paradigm, network=policy_spec(exp, cfg), config=cfg,
                              metrics=metrics)
     ctx.artefact(path, "policy")
@@ -144,7 +164,8 @@ def evaluate(ctx) -> dict:
 
     exp = ExperimentConfig.model_validate(ctx.spec["config"])
     frozen = ctx.spec.get("frozen")
-    checkpoint = frozen["checkpoint"] if frozen else ctx.result_of(ctx.spec["train_job"])["checkpoint"]
+    checkpoint = (frozen["checkpoint"] if frozen else
+                  seed_result(ctx.result_of(ctx.spec["train_job"]), ctx.spec.get("seed"))["checkpoint"])
     exported = policy_export.needs_export(exp, ctx.spec.get("workspace"))
     ctx.progress(0.05, "exporting the plugin policy" if exported else "compiling the evaluation sweep")
     try:

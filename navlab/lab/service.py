@@ -6,7 +6,8 @@ This is what navlab's MCP tools call (one method each). Launch rules:
   planning. The card is frozen (planning becomes immutable) before the first job; then data
   (paradigms that start from demonstrations, reused when an identical dataset exists; a card with expert layers or
   data transforms gets its own, keyed by its plugin files too, made by a jailed job) -> train seed 1 -> evaluate seed 1.
-  The evaluation job writes its results into the card with provenance. A launch is journalled
+  The evaluation job writes its results into the card with provenance. A card whose seed plan is
+  not staged launches every seed at once. A launch is journalled
   (`navlab.lab.launches`): one cut short (the process died after the freeze) is completed by
   `complete_launches` at server start-up or by `launch` of the same card, which also launches a
   card frozen without jobs.
@@ -14,6 +15,9 @@ This is what navlab's MCP tools call (one method each). Launch rules:
   refused if it *cratered* unless overridden by the operator. A seed *craters* when its composite
   is below half of the card's reference composite (the parent card's mean, or the stream anchor's),
   or below 5 points when there is no reference: replication would not change the conclusion.
+  Where the paradigm allows (`navlab.lab.replicates`: not DAgger), the seeds launched together train
+  as ONE train job (spec ``seeds``, one program), each with its own evaluate job depending on it;
+  seed 1 is still trained and evaluated alone first.
 - `relaunch(job)`: a failed or cancelled job again, refused unless a debug note was appended to the
   card after the job ended, and, when the workspace's approved content (configuration, plugins/)
   changed since the job was launched, unless the code-reviewer approved the current content.
@@ -44,6 +48,7 @@ from navlab.lab.jobs import Job, JobQueue
 from navlab.lab.launches import LaunchJournal, crash_point_after_freeze
 from navlab.lab.pins import Pins
 from navlab.lab.processes import run_python_check
+from navlab.lab.replicates import train_seeds, trains_together
 from navlab.lab.sandbox import JailError
 from navlab.sim.sweep import eval_hash
 from navlab.lab.review import ApprovalStatus, Review, ReviewBook
@@ -273,15 +278,24 @@ class NavLab:
         files = self.workspaces.content_manifest(card_id)["files"]
         return hashlib.sha256(json.dumps(files, sort_keys=True).encode()).hexdigest()
 
-    def _seed_jobs(self, card_id: str, config: ExperimentConfig, seed: int, data_job: str | None) -> list[Job]:
+    def _seed_jobs(self, card_id: str, config: ExperimentConfig, seeds: list[int], data_job: str | None) -> list[Job]:
+        """The jobs of `seeds`: an evaluate job each; before them one train job per seed, or, where the
+        paradigm trains seeds together (`navlab.lab.replicates`), one train job of all of them."""
         if config.inference_time:
-            return [self._frozen_evaluate_job(card_id, config, seed)]
-        base = {"card_id": card_id, "seed": seed, "config": config.model_dump(mode="json"),
+            return [self._frozen_evaluate_job(card_id, config, seed) for seed in seeds]
+        base = {"card_id": card_id, "config": config.model_dump(mode="json"),
                 "workspace": str(self.workspaces.path(card_id)), "data_job": data_job}
-        train = self.queue.submit("train", base, card_id=card_id, depends_on=[data_job] if data_job else [])
-        evaluate = self.queue.submit("evaluate", {**base, "train_job": train.id}, card_id=card_id,
-                                     depends_on=[train.id])
-        return [train, evaluate]
+        after_data = [data_job] if data_job else []
+        if len(seeds) > 1 and trains_together(config):
+            train = self.queue.submit("train", {**base, "seeds": seeds}, card_id=card_id, depends_on=after_data)
+            return [train] + [self.queue.submit("evaluate", {**base, "seed": seed, "train_job": train.id},
+                                                card_id=card_id, depends_on=[train.id]) for seed in seeds]
+        jobs = []
+        for seed in seeds:
+            train = self.queue.submit("train", {**base, "seed": seed}, card_id=card_id, depends_on=after_data)
+            jobs += [train, self.queue.submit("evaluate", {**base, "seed": seed, "train_job": train.id},
+                                              card_id=card_id, depends_on=[train.id])]
+        return jobs
 
     def _frozen_evaluate_job(self, card_id: str, config: ExperimentConfig, seed: int) -> Job:
         """An inference-time seed: one evaluate job of the frozen checkpoint (its own network config)
@@ -330,6 +344,9 @@ class NavLab:
         config = self._require_launchable(card_id)
         card = self.cards.get(card_id)
         seeds = card.design.seed_plan.seeds if card.design else config.seeds
+        # Staged (the default): seed 1 alone, the others after it is evaluated (the crater rule); a card
+        # planned all at once launches every seed (together in one train job where the paradigm can).
+        launched = seeds if card.design and not card.design.seed_plan.staged else seeds[:1]
         self.launches.begin(card_id)
         if card.stage == "planning":
             card = self.cards.freeze(card_id)
@@ -340,25 +357,25 @@ class NavLab:
         if not any(n.text == note for n in card.results.build_notes):
             self.cards.append_note(card_id, {"kind": "build", "text": note})
             card = self.cards.get(card_id)
-        job_ids = self._launch_jobs(card_id, config, seeds[0], card.planning_hash, card.head_hash)
+        job_ids = self._launch_jobs(card_id, config, launched, card.planning_hash, card.head_hash)
         recorded = {launch.job_id for launch in card.launches}
         for job_id in job_ids:
             if job_id not in recorded:
                 self.cards.record_launch(card_id, job_id, result_class=frozen.result_class(config),
                                          mix_with_trained=bool(config.frozen and config.frozen.mix_with_trained))
         self.launches.finish(card_id)
-        return Launched(card_id=card_id, seeds=[seeds[0]], jobs=[self.queue.get(j) for j in job_ids],
+        return Launched(card_id=card_id, seeds=launched, jobs=[self.queue.get(j) for j in job_ids],
                         planning_hash=card.planning_hash)
 
-    def _launch_jobs(self, card_id: str, config: ExperimentConfig, seed: int, planning_hash: str | None,
+    def _launch_jobs(self, card_id: str, config: ExperimentConfig, seeds: list[int], planning_hash: str | None,
                      head: str) -> list[str]:
-        """The first seed's jobs, submitted once: all of them and their ids in the journal in one transaction."""
+        """The launched seeds' jobs, submitted once: all of them and their ids in the journal in one transaction."""
         with self.queue.db.transaction():
             known = self.launches.get(card_id)
             if known is not None and known.jobs is not None:
                 return known.jobs
             data_job = self._dataset_job(card_id, config)
-            jobs = ([self.queue.get(data_job)] if data_job else []) + self._seed_jobs(card_id, config, seed, data_job)
+            jobs = ([self.queue.get(data_job)] if data_job else []) + self._seed_jobs(card_id, config, seeds, data_job)
             self._anchor_in_jobs(card_id, jobs, planning_hash, head)
             self._content_in_jobs(card_id, jobs)
             ids = [j.id for j in jobs]
@@ -415,15 +432,17 @@ class NavLab:
             raise LaunchError(f"card {card_id!r} cratered: {crater}; replicates are refused (the operator may "
                               "override)")
         done = {s.seed for s in card.results.seeds}
-        # A trained seed is queued with its train job; an inference-time one with its (only) evaluate job.
-        queued = {j.spec.get("seed") for j in self.queue.list(card_id=card_id, limit=1000)[0]
-                  if j.kind == "train" or (j.kind == "evaluate" and j.spec.get("frozen"))}
+        # A trained seed is queued with its train job (one job may train several); an inference-time one
+        # with its (only) evaluate job.
+        queued = {s for j in self.queue.list(card_id=card_id, limit=1000)[0]
+                  for s in (train_seeds(j.spec) if j.kind == "train" else
+                            [j.spec.get("seed")] if j.kind == "evaluate" and j.spec.get("frozen") else [])}
         todo = [s for s in seeds[1:] if s not in done and s not in queued]
         if not todo:
             raise LaunchError(f"card {card_id!r}: every planned seed is evaluated or queued already")
         config = self._require_launchable(card_id)
         data_job = self._dataset_job(card_id, config)
-        jobs = [j for seed in todo for j in self._seed_jobs(card_id, config, seed, data_job)]
+        jobs = self._seed_jobs(card_id, config, todo, data_job)
         for job in jobs:
             self.cards.record_launch(card_id, job.id, result_class=frozen.result_class(config),
                                      mix_with_trained=bool(config.frozen and config.frozen.mix_with_trained))
@@ -485,12 +504,15 @@ class NavLab:
             if job.kind != "train" or job.card_id != card_id:
                 raise LaunchError(f"job {train_job!r} is a {job.kind} job of card {job.card_id!r}; name a train job "
                                   f"of card {card_id!r}")
+            if job.spec.get("seeds") is not None and seed not in train_seeds(job.spec):
+                raise LaunchError(f"train job {train_job!r} trained seeds {train_seeds(job.spec)}, not seed {seed}; "
+                                  "name one of them, or leave train_job out to use the seed's own")
             return job
         jobs = [j for j in self.queue.list(card_id=card_id, limit=10_000)[0]
-                if j.kind == "train" and j.spec.get("seed") == seed]
+                if j.kind == "train" and seed in train_seeds(j.spec)]
         usable = [j for j in jobs if j.state == "succeeded"] or [j for j in jobs if j.state in ("queued", "running")]
         if not usable:
-            seen = ", ".join(f"{j.id} seed {j.spec.get('seed')} {j.state}" for j in
+            seen = ", ".join(f"{j.id} seeds {train_seeds(j.spec)} {j.state}" for j in
                              self.queue.list(card_id=card_id, limit=10_000)[0] if j.kind == "train")
             raise LaunchError(f"card {card_id!r} has no succeeded, queued or running train job for seed {seed}; "
                               f"its train jobs: {seen or 'none (launch the card first)'}")

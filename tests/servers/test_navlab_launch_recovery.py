@@ -133,7 +133,7 @@ async def test_a_launch_cut_after_its_jobs_is_completed_without_submitting_them_
     config = nav.workspaces.config(CARD)
     nav.launches.begin(CARD)
     card = nav.cards.freeze(CARD)
-    submitted = nav._launch_jobs(CARD, config, 0, card.planning_hash, card.head_hash)
+    submitted = nav._launch_jobs(CARD, config, [0], card.planning_hash, card.head_hash)
     assert nav.cards.get(CARD).launches == []  # the cut: jobs queued, none recorded on the card
     launched = nav.launch(CARD)
     assert [j.id for j in launched.jobs] == submitted and len(jobs_of(lab)) == 3

@@ -14,6 +14,8 @@ from typing import Any
 from navlab.lab import report_sweep, sandbox
 from navlab.lab.jobs.queue import Job, JobQueue
 from navlab.lab.jobs.runner import EVENTS_FILE, JOB_FILE
+from navlab.lab.replicates import seed_result
+from navlab.sim.errors import NavlabError
 
 log = logging.getLogger("navlab.worker")
 
@@ -62,8 +64,15 @@ def jail_plan(queue: JobQueue, lab_root: Path, job: Job, job_timeout_s: float | 
     for dep in job.depends_on:
         done = queue.get(dep)
         dependencies[dep] = {"state": done.state, "result": done.result}
-        # What a dependency produced (a dataset folder, a checkpoint) is readable, nothing else of it.
-        for value in (done.result or {}).values():
+        # What a dependency produced (a dataset folder, a checkpoint) is readable, nothing else of it; of a
+        # train job of several seeds, this job's seed's checkpoint (`navlab.lab.replicates`).
+        produced = done.result or {}
+        if done.kind == "train" and "per_seed" in produced:
+            try:
+                produced = seed_result(produced, job.spec.get("seed"))
+            except NavlabError as exc:
+                return f"job {job.id} cannot read its train job {dep}'s checkpoint: {exc}"
+        for value in produced.values():
             if isinstance(value, str) and Path(value).is_relative_to(lab_root) and Path(value).exists():
                 readable.append(Path(value))
     run_dir = queue.runs / job.id
