@@ -182,3 +182,31 @@ def test_the_seeds_of_one_train_job_are_evaluated_into_the_card_with_their_own_h
         assert seeds[seed].provenance.job_id == job.id
         assert seeds[seed].provenance.checkpoint_hash == train.result["per_seed"][str(seed)]["checkpoint_hash"]
     assert [p for p in binding_problems(queue, store, "pil-control-b1") if "job-x" not in p.detail] == []
+
+
+def test_a_jailed_evaluation_reads_its_own_seeds_checkpoint_of_the_seeds_job(tmp_path):
+    from navlab.lab import sandbox
+    from navlab.lab.jobs.jailing import jail_plan
+
+    if sandbox.jail_problem() is not None:
+        pytest.skip(f"no sandbox here: {sandbox.jail_problem()}")
+    lab = new_lab(tmp_path / "lab")
+    workspace = tmp_path / "ws"
+    (workspace / "plugins").mkdir(parents=True)
+    (workspace / "plugins" / "head.py").write_text("X = 1\n")  # plugin code: the job is jailed
+    queue = JobQueue(lab)
+    train = queue.submit("train", {"seeds": [1, 2], "workspace": str(workspace)})
+    assert queue.claim("test", os.getpid()).id == train.id
+    paths = {s: queue.runs / train.id / f"seed{s}" / "policy.npz" for s in (1, 2)}
+    for path in paths.values():
+        path.parent.mkdir(parents=True)
+        path.write_bytes(b"x")
+    queue.finish(train.id, "succeeded", result={"seeds": [1, 2], "per_seed": {
+        str(s): {"checkpoint": str(p), "checkpoint_hash": "0" * 64} for s, p in paths.items()}})
+    evaluate = queue.submit("evaluate", {"seed": 2, "train_job": train.id, "workspace": str(workspace)},
+                            depends_on=[train.id])
+    plan = jail_plan(queue, lab, queue.get(evaluate.id))
+    assert paths[2] in plan.readable and paths[1] not in plan.readable
+    orphan = queue.submit("evaluate", {"seed": 0, "train_job": train.id, "workspace": str(workspace)},
+                          depends_on=[train.id])
+    assert "trained seeds [1, 2], not seed 0" in jail_plan(queue, lab, queue.get(orphan.id))
