@@ -13,7 +13,8 @@ A trainer module (``bc``, ``trajectory``, ``iql``; later ``ppo``, ``dagger``) pr
 :func:`fit` drives a ``Trainer`` from the host: it calls ``train_chunk`` repeatedly, reports
 progress (steps, loss, rate, ETA) to a callback, stops early on the held-out loss, stops on a
 non-finite loss keeping the last good state, and writes / resumes checkpoints so that a resumed run
-is bit-identical to an uninterrupted one (the key of chunk c is ``fold_in(key, c)``).
+is bit-identical to an uninterrupted one (the key of chunk c is ``fold_in(key, c)``). Its loop is
+:func:`host_loop`, which ``seeds.fit_seeds`` runs too (S seeds as one vmapped program).
 """
 
 from __future__ import annotations
