@@ -14,8 +14,9 @@ per stream and runs only the batches left, continuing from the last registered c
 question comes next). `touch DIR/STOP` stops a run after the batch in progress. A card a crash left unregistered stays in its lab, unfinished (the report lists
 it), and its batch is run again with a new card.
 
-`--agents scripted|llm` run the loop in-process (`servers.loop`); `--agents claude-code` runs each batch
-as `nodrift loop --agents claude-code` in the arm's lab, with a Claude Code project folder per arm.
+`--agents scripted|llm` run the loop in-process (`servers.loop`); `--agents claude-code` runs the scripted
+operator's anchor step in-process (the same single anchor), then each batch as `nodrift loop --agents
+claude-code` in the arm's lab, with a Claude Code project folder per arm.
 """
 
 from __future__ import annotations
@@ -142,8 +143,15 @@ def _anchor_profile(lab: Path, stream: str) -> tuple[dict | None, bool]:
 
 def _run_batch(cfg: AblationConfig, arm: str, stream: str, batch: int, previous: str | None,
                snapshot: str | None) -> list[str]:
+    from servers.loop import LoopConfig, run_loop
+
     lab = arm_lab(cfg.root, arm)
+    anchor_from = None if arm == ARMS[0] else arm_lab(cfg.root, ARMS[0])  # measured once, by the first arm
     if cfg.agents == "claude-code":
+        # The anchor step is the scripted operator's, as in the in-process loop (`--batches 0`: the stream
+        # and its anchor only), so Claude Code's batch starts with the same reference in both arms.
+        run_loop(LoopConfig(lab=lab, stream=stream, batches=0, arm=arm, scale=cfg.scale, kkanbu_snapshot=snapshot,
+                            anchor_from=anchor_from, say=cfg.say))
         cmd = [sys.executable, "-m", "servers.cli", "loop", "--agents", "claude-code", "--lab", str(lab),
                "--stream", stream, "--arm", arm, "--scale", cfg.scale, "--batches", "1",
                "--project", str(cfg.root / f"claude-project-{arm}")]
@@ -152,12 +160,10 @@ def _run_batch(cfg: AblationConfig, arm: str, stream: str, batch: int, previous:
         if done.returncode != 0:
             raise AblationError(f"`{' '.join(cmd[2:])}` failed ({done.returncode}): {done.stderr[-2000:]}")
         return registered_cards(lab, stream, arm)[0][-1:]
-    from servers.loop import LoopConfig, run_loop
-
     record = run_loop(LoopConfig(lab=lab, stream=stream, batches=1, arm=arm, scale=cfg.scale,
                                  replicates=cfg.replicates, kkanbu_snapshot=snapshot, agents=cfg.agents,
-                                 model=cfg.model, first_batch=batch, previous=previous,
-                                 anchor_from=None if arm == ARMS[0] else arm_lab(cfg.root, ARMS[0]), say=cfg.say))
+                                 model=cfg.model, first_batch=batch, previous=previous, anchor_from=anchor_from,
+                                 say=cfg.say))
     return record.cards
 
 
