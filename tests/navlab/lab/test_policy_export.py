@@ -29,6 +29,8 @@ from tests.navlab.diag_support import registry, tiny_config  # noqa: F401  (fixt
 from tests.servers.test_navlab_inference_time import CARD as INFERENCE_CARD, TRAINED, inference_card
 from tests.servers.test_navlab_server import make_card
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 EXAMPLES = Path(components.__file__).parent / "examples" / "plugins"
 CARD, EPISODES = "pil-control-b1", 2
 
@@ -48,8 +50,6 @@ import jax.numpy as jnp
 import numpy as np
 
 from navlab.lab.components import register
-
-pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
 
 
 @register("encoder", "host-peek")

@@ -24,6 +24,8 @@ from navlab.sim.step_quantities import CRITIC_QUANTITIES
 from navlab.sim.train import ppo
 from tests.navlab.plugin_support import examples_loaded
 
+pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
+
 EXAMPLES = Path(components.__file__).parent / "examples" / "plugins"
 FEATURE = {"name": "nearest-clearance", "params": {"scale_m": 2.0}}
 AUX = {"name": "set-encoder", "weight": 0.5, "params": {"width": 16, "embed": 8}}
@@ -163,8 +165,6 @@ def test_privileged_ppo_trains_with_both_examples(examples):
 BAD = '''
 import jax.numpy as jnp
 from navlab.lab.components import register
-
-pytestmark = pytest.mark.slow  # each test compiles its own programs: minutes in all on 2 cores
 
 @register("critic_feature", "flat-clearance")
 def flat():
