@@ -91,6 +91,7 @@ def test_a_job_outlives_slurmd_stopped_and_restarted(slurm_lab, slurm_cluster):
     assert done.state == "succeeded" and done.result == {"slept": 8}, done.error
 
 
+@pytest.mark.slow
 def test_a_node_failure_requeues_the_job_once(slurm_lab):
     queue = JobQueue(slurm_lab)
     job = queue.submit("test-sleep", {"seconds": 3}, card_id="c-1")

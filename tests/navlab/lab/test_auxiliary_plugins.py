@@ -42,6 +42,7 @@ def card(paradigm_exp=None, **network):
                  trainer={"steps": 40, "steps_per_chunk": 20, "batch_size": 32, "warmup_steps": 2})
 
 
+@pytest.mark.slow
 def test_the_example_trains_beside_pil_control_and_the_checkpoint_loads_without_plugins(example, tmp_path):
     exp = card(auxiliary=[AUX])
     cfg = trainers.trainer_config(exp)

@@ -68,6 +68,7 @@ def test_a_layer_sees_the_privileged_quantities_and_its_command_is_clipped_to_th
     np.testing.assert_allclose(np.asarray(seen["command"]), np.asarray(command))
 
 
+@pytest.mark.slow
 def test_dagger_relabels_with_the_layered_expert():
     from navlab.sim.env import make_env
     from navlab.sim.train import dagger

@@ -80,6 +80,7 @@ def test_dagger_students_take_the_plugin_action_head(examples):
     assert cfg.bc.network.head == "mlp-command"
 
 
+@pytest.mark.slow
 def test_the_nudge_head_adds_vy_after_the_tracker_and_leaves_the_waypoint_network_as_the_control(examples, tmp_path):
     data = demos()
     control = card("pil-trajectory")

@@ -150,6 +150,7 @@ def _multi_and_single_trained(tmp_path):
     return lab, store, queue, queue.get(train.id), evaluates, {s: queue.get(j.id) for s, j in singles.items()}
 
 
+@pytest.mark.slow
 def test_one_train_job_of_two_seeds_writes_what_two_one_seed_jobs_write(tmp_path):
     lab, store, queue, train, evaluates, singles = _multi_and_single_trained(tmp_path)
     result = train.result
