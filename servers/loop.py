@@ -454,8 +454,6 @@ class Loop:
         diagnostics = [c["name"] for c in await analyzer.call("navlab", "nav_components", kind="diagnostic")]
         order = list(DIAGNOSTIC_KEYWORDS)
         findings_so_far: list[str] = []
-        train_jobs = await analyzer.call("navlab", "nav_queue", card_id=cid, state="succeeded", limit=50)
-        train_job = next(j["id"] for j in train_jobs["jobs"] if j["kind"] == "train")
         for round_no in (1, 2, 3):
             probe_advice = None if llm_analysis else await self.ask_kkanbu(analyzer, (
                 f"Card {cid} ({axis[0]} -> {axis[1]}): composite {stats['composite']['mean']:.1f}, profile {profile}. "
@@ -466,9 +464,9 @@ class Loop:
             name = next((d for d in diagnostics if keyword in d), None)
             if name is None:
                 raise LoopError(f"no built-in diagnostic matching {keyword!r}; registered: {diagnostics}")
+            # no train_job: navlab finds the seed's own (one job may have trained several seeds)
             job = await analyzer.call("navlab", "nav_diagnose", card_id=cid, seed=card["results"]["seeds"][0]["seed"],
-                                      diagnostic=name, params={"episodes": cfg.diagnostic_episodes},
-                                      train_job=train_job)
+                                      diagnostic=name, params={"episodes": cfg.diagnostic_episodes})
             [done] = await self.wait_for(analyzer, [job["id"]])
             if llm_analysis:
                 probes.append({"round": round_no, "label": label, "diagnostic": name, "job_id": job["id"]})

@@ -10,9 +10,11 @@ import pytest
 
 from cards.lab_store import open_lab_store
 from kkanbu.store import KkanbuStore
+from navlab.lab.jobs import JobQueue
+from navlab.lab.replicates import train_seeds
 from servers.consult_records import lab_citations
 from servers.loop import AXES, Loop, LoopConfig
-from servers.loop_text import Reference, density_deltas, failure_rates
+from servers.loop_text import Reference, density_deltas, failure_rates, verdict_words
 from tests.servers.support import nodrift_cli
 
 pytestmark = [pytest.mark.slow, pytest.mark.timeout(1800)]
@@ -29,9 +31,8 @@ class UntilLaunch(Loop):
 
 def test_demo_then_trace_then_the_other_arm_up_to_its_launch(tmp_path):
     lab = tmp_path / "lab"
-    # Seed 1 only (the replicate rules have their own tests): CI time.
-    with_arm = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "with-kkanbu", "--no-replicates",
-                           timeout=1500)
+    # The demo as the README runs it (seeds 2 and 3 after seed 1, as one train job), at tiny scale.
+    with_arm = nodrift_cli("demo", "--lab", str(lab), "--scale", "tiny", "--arm", "with-kkanbu", timeout=1500)
     assert with_arm.returncode == 0, with_arm.stderr[-3000:]
     assert "density-success plot:" in with_arm.stdout and "nodrift audit" in with_arm.stdout
     assert "\n| density | reference S% | card S% (mean ± sd) | Δ (points) |\n" in with_arm.stdout  # a table, printed
@@ -58,7 +59,12 @@ def test_demo_then_trace_then_the_other_arm_up_to_its_launch(tmp_path):
         card = store.get(summary.card_id)
         assert card.stage == "registered" and len(card.analysis) == 3 and card.results.seeds
         assert store.get_proposal(card.header.proposal_id).consult_id is not None
-        assert card.results.verdict.verdict == "inconclusive"  # seed 1 of 3: the staged protocol waits
+        assert sorted(r.seed for r in card.results.seeds) == [0, 1, 2]  # seed 1, then its replicates
+        # every probe ran on the checkpoint of the seed it names (a train job may hold several seeds)
+        probes = [j for j in JobQueue(lab).list(card_id=card.card_id, limit=200)[0] if j.kind == "diagnose"]
+        assert len(probes) == 3
+        for probe in probes:
+            assert probe.spec["seed"] in train_seeds(JobQueue(lab).get(probe.spec["train_job"]).spec)
         assert_card_reads_as_its_numbers(card, store)
     assert store.verify().ok
 
@@ -95,9 +101,10 @@ def assert_card_reads_as_its_numbers(card, store):
     ref = Reference("anchor", "anchor", dict(anchor.profile),
                     failures=failure_rates([s.model_dump() for s in anchor_card.results.seeds]))
     for row in density_deltas(seeds, ref):
-        assert f"| {row['density']:g} | {row['reference']:.1f} | {row['mean']:.1f} (1 seed) | {row['delta']:+.1f} |" \
+        spread = f" ± {row['sd']:.1f}" if len(seeds) > 1 else " (1 seed)"
+        assert f"| {row['density']:g} | {row['reference']:.1f} | {row['mean']:.1f}{spread} | {row['delta']:+.1f} |" \
             in card.results.narrative
-    assert "inconclusive, not supported" in card.results.narrative
+    assert verdict_words(card.results.verdict.model_dump()) in card.results.narrative
     for rnd in card.analysis:
         assert rnd.findings[0].evidence.startswith("| ") and "{" not in rnd.findings[0].evidence
         reading = rnd.interpretation.split("\n\n")[0]
