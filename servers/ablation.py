@@ -124,21 +124,21 @@ def _prepare_labs(cfg: AblationConfig) -> dict[str, str | None]:
 
 def _anchor_profile(lab: Path, stream: str) -> tuple[dict | None, bool]:
     """The stream's anchor profile in `lab` (None: not set yet), and whether this lab measured it itself."""
-    from cards.errors import UnknownCard, UnknownStream
+    from cards.errors import UnknownCard
     from cards.lab_store import open_lab_store
+    from servers.loop import lab_anchor
 
+    anchor = lab_anchor(lab, stream)
+    if anchor is None:
+        return None, False
     store = open_lab_store(lab)
     try:
-        anchor = store.get_stream(stream).anchor
-        try:
-            measured = bool(store.get(f"{stream}-anchor").results.seeds)
-        except UnknownCard:
-            measured = False
-        return ({str(k): v for k, v in anchor.profile.items()} if anchor else None), measured
-    except UnknownStream:  # a stream not made yet has no anchor
-        return None, False
+        measured = bool(store.get(f"{stream}-anchor").results.seeds)
+    except UnknownCard:  # the other arm's copy: no anchor card here
+        measured = False
     finally:
         store.close()
+    return {str(k): v for k, v in anchor.profile.items()}, measured
 
 
 def _run_batch(cfg: AblationConfig, arm: str, stream: str, batch: int, previous: str | None,

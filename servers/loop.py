@@ -334,16 +334,7 @@ class Loop:
     async def take_anchor(self, operator: Agent, source: Path) -> bool:
         """Set this lab's anchor to the one `source`'s lab measured for the stream (same configuration, seed
         and report forests: the ablation's arms measure it once); False when `source` has none yet."""
-        from cards.errors import UnknownStream
-        from cards.lab_store import open_lab_store
-
-        store = open_lab_store(source)
-        try:
-            anchor = store.get_stream(self.cfg.stream).anchor
-        except UnknownStream:
-            anchor = None
-        finally:
-            store.close()
+        anchor = lab_anchor(source, self.cfg.stream)
         if anchor is None:
             return False
         record = anchor.model_dump(mode="json", exclude={"note"})
@@ -632,6 +623,20 @@ class Loop:
             profile={float(d): v for d, v in anchor["profile"].items()}, seeds=anchor.get("seeds") or 1,
             composite_sd=loop_text.composite_sd(card["results"]["statistics"]) if measured else None,
             failures=loop_text.failure_rates(card["results"]["seeds"]) if measured else {})
+
+
+def lab_anchor(lab: Path, stream: str):
+    """`stream`'s anchor record in `lab` (a `cards.models.StreamAnchor`), or None: no such stream or no anchor yet."""
+    from cards.errors import UnknownStream
+    from cards.lab_store import open_lab_store
+
+    store = open_lab_store(lab)
+    try:
+        return store.get_stream(stream).anchor
+    except UnknownStream:
+        return None
+    finally:
+        store.close()
 
 
 def untried_first(axes: list[tuple[str, Any, str]], tried: list[str]) -> list[tuple[str, Any, str]]:
