@@ -258,6 +258,8 @@ def cmd_worker(args: argparse.Namespace) -> int:
 def cmd_loop(args: argparse.Namespace) -> int:
     from servers.loop import LoopConfig, freeze_profile, run_loop
 
+    if args.batches < 0:
+        raise CliError(f"--batches {args.batches}: pass 0 (measure the stream's anchor only) or more batches")
     lab = open_lab(args.lab)
     manifest = load_manifest(args.manifest)
     arm = manifest.arm(args.arm)
@@ -533,7 +535,8 @@ def parser() -> argparse.ArgumentParser:
                    "subprocesses, with job workers; prints the cards, kkanbu consults and refusals it saw.")
     loop.add_argument("--stream", default="pil-control", choices=list(STREAMS),
                       help="the paradigm stream whose anchor the cards start from")
-    loop.add_argument("--batches", type=int, default=1, metavar="N", help="batches of cards to run")
+    loop.add_argument("--batches", type=int, default=1, metavar="N",
+                      help="batches of cards to run (0: only measure, or finish measuring, the stream's anchor)")
     loop.add_argument("--arm", help=ARM_HELP)
     loop.add_argument("--scale", choices=["tiny", "small", "paper"], default="small",
                       help="anchor size: tiny (seconds, tests), small (minutes on a CPU), paper (the paper's, GPU)")

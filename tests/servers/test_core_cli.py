@@ -218,3 +218,13 @@ def test_audit_limit_gives_the_newest_rows_of_all_the_servers_together(lab, caps
     assert [r["tool"] for r in rows] == ["t6", "t7", "t8"]  # the newest three, oldest first
     assert main(["audit", "--lab", str(lab), "--limit", "0"]) == 2
     assert "--limit 0 must be at least 1" in capsys.readouterr().err
+
+
+def test_loop_refuses_negative_batches_before_touching_the_lab(lab, capsys):
+    from servers.cli import main
+
+    before = sorted(p.name for p in lab.iterdir())
+    assert main(["loop", "--lab", str(lab), "--stream", "pil-control", "--batches", "-1"]) == 2
+    err = capsys.readouterr().err
+    assert "--batches -1" in err and "pass 0 (measure the stream's anchor only)" in err
+    assert sorted(p.name for p in lab.iterdir()) == before
