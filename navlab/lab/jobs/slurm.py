@@ -157,12 +157,14 @@ def _minutes_text(minutes: int) -> str:
 
 
 def batch_script(settings: SlurmSettings, *, name: str, kind: str, scale: str, run_dirs: list[Path],
-                 commands: list[list[str]], limit_s: float | None = None) -> str:
+                 commands: list[list[str]], limit_s: float | None = None, seeds: int = 1) -> str:
     """The sbatch script of one job, or of an array whose task i runs ``commands[i]`` in ``run_dirs[i]``
     (its log: that directory's log.txt, as a local run's). `limit_s`, a jailed job's wall clock, caps
-    the time limit: SLURM enforces it as a local worker would."""
+    the time limit: SLURM enforces it as a local worker would. `seeds`: a train job of several seeds
+    trains them as one program, which costs up to that many times one seed's time (on a CPU; about
+    1.2–1.5× on a GPU), so the kind's minutes are multiplied by it."""
     res = settings.resources(kind)
-    minutes = settings.minutes_for(kind, scale)
+    minutes = settings.minutes_for(kind, scale) * max(1, seeds)
     if limit_s:
         minutes = min(minutes, max(1, math.ceil(limit_s / 60)))
     lines = ["#!/bin/bash", f"#SBATCH --job-name={name}", f"#SBATCH --cpus-per-task={res.cpus}",

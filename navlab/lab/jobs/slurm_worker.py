@@ -32,6 +32,7 @@ from navlab.lab import sandbox
 from navlab.lab.jobs import slurm
 from navlab.lab.jobs.jailing import EventReader, JailPlan, jail_plan
 from navlab.lab.jobs.queue import Job, JobQueue
+from navlab.lab.replicates import train_seeds
 
 log = logging.getLogger("navlab.slurm")
 BACKEND = "slurm"
@@ -140,7 +141,8 @@ class SlurmWorker:
         name = f"navlab-{first.kind}-{first.card_id or first.id}"[:64]
         limits = [plan.timeout_s for _, plan in ready if plan is not None and plan.timeout_s]
         script = slurm.batch_script(self.settings, name=name, kind=first.kind, scale=slurm.scale_of(first.spec),
-                                    run_dirs=run_dirs, commands=commands, limit_s=max(limits) if limits else None)
+                                    run_dirs=run_dirs, commands=commands, limit_s=max(limits) if limits else None,
+                                    seeds=max(len(train_seeds(job.spec)) for job, _ in ready))
         try:
             slurm_id = self.scheduler.submit(script, self.scripts / f"{first.id}.sh")
         except slurm.SlurmError as exc:

@@ -50,6 +50,9 @@ def test_the_script_asks_for_the_kinds_resources_and_time_at_its_scale(tmp_path)
     jailed = slurm.batch_script(s, name="e", kind="evaluate", scale="paper", run_dirs=[run], commands=[["x"]],
                                 limit_s=90)  # a jailed job's wall clock caps the time limit
     assert "#SBATCH --time=0:02:00" in jailed
+    # a train job of three seeds trains them as one program: up to three times one seed's time
+    together = slurm.batch_script(s, name="t", kind="train", scale="tiny", run_dirs=[run], commands=[["x"]], seeds=3)
+    assert "#SBATCH --time=0:21:00" in together
 
 
 def test_a_cards_seeds_are_one_array_each_task_its_own_job_and_log(tmp_path):
