@@ -32,6 +32,15 @@ def start_slurm() -> str | None:
     return _started["why"] or None
 
 
+def pytest_collection_modifyitems(items: list[pytest.Item]) -> None:
+    """All SLURM tests in one xdist group (`-n 2 --dist loadgroup`: one worker, in order): they share the
+    one cluster, and some stop and restart its slurmd or fail its node."""
+    here = Path(__file__).parent
+    for item in items:
+        if item.path.is_relative_to(here):
+            item.add_marker(pytest.mark.xdist_group("slurm"))
+
+
 @pytest.fixture(scope="session")
 def slurm_cluster() -> Path:
     """The running test cluster's state folder; skips (saying why) only where SLURM cannot start."""
