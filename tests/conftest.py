@@ -2,7 +2,9 @@
 user's ~/.config (set in the environment, so the servers and workers the tests start find them too).
 JAX keeps its compiled programs in one temporary folder for the whole run: the many job processes and
 tests that compile the same trainers and evaluations compile each once (CI time). It is under /tmp,
-which a jailed job sees as its own empty tmpfs: no jailed job reaches it (docs/architecture.md §9)."""
+which a jailed job sees as its own empty tmpfs: no jailed job reaches it (docs/architecture.md §9).
+Under pytest-xdist (`-n 2`) each worker sets a key folder of its own, and all share the controller's JAX
+cache (inherited through the environment; JAX writes its entries atomically)."""
 
 from __future__ import annotations
 
