@@ -1,0 +1,217 @@
+"""Brax's PPO trainer against ours on NavEnv, in one process, in turn (issue 17, item 5a).
+
+    python benchmarks/peers/brax_ppo.py --scale small            # CPU: hidden (64, 64), 128 envs, 2.4 M steps
+    python benchmarks/peers/brax_ppo.py --scale paper            # GPU: hidden (512, 256, 128), 512 envs, 1e8 steps
+    [--steps N] [--envs B] [--episodes E] [--arms ours,brax] [--stock-autoreset] [--tag NAME]
+
+Both arms get one configuration: step budget, num_envs, unroll 25, 8 epochs × 4 minibatches (Brax:
+``num_updates_per_batch`` 8, ``batch_size`` = num_envs / 4, so one unroll per env per update and
+minibatches of equal size), lr 3e-4, γ 0.997, λ 0.97, entropy 0.003, clip 0.15, value coefficient 0.5,
+global-norm clip 0.5, reward scaling 0.01, advantages normalised, swish MLPs of the scale's sizes for the
+policy and the value, Gaussian with a state-independent log-std starting at std 1, no observation
+normaliser (ours is the identity), seed 0. What still differs: benchmarks/peers/brax_nav.py's docstring.
+
+Timing: each trainer runs its budget in equal parts (ours: 10 chunks of ``fit``; Brax: 3 epochs, its
+``num_evals=4`` with evaluations off). env-steps/s (rollouts AND updates) counts the parts after the
+warm-up ones (ours: the first; Brax: the first two, as its epoch program compiles twice), compile_s is the
+whole call's wall (train_s, set-up included) beyond its steps at that rate. Each trained policy then runs the pinned evaluation sweep
+(``navlab.sim.evaluation.evaluate``, ``--episodes`` per density) -> composite. Writes
+``benchmarks/results/peers_brax_ppo_<scale>[_tag]_<platform>.json`` with ``benchmarks.machine.machine()``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import dataclasses
+import functools
+import json
+import os
+import sys
+import time
+from pathlib import Path
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
+
+from benchmarks.machine import machine  # noqa: E402
+
+import jax  # noqa: E402
+
+SCALES = {
+    "small": {"envs": 128, "steps": 2_400_000, "hidden": (64, 64), "episodes": 20},
+    "paper": {"envs": 512, "steps": 100_000_000, "hidden": (512, 256, 128), "episodes": 100},
+}
+PARTS_OURS = 10  # fit chunks; the first one compiles
+PARTS_BRAX = 3  # training epochs (num_evals - 1); the first compiles, and so does the second: Brax's
+#                 replicated state comes back with another sharding, so its epoch program compiles twice
+
+
+@dataclasses.dataclass(frozen=True)
+class Shared:
+    """The one configuration both trainers get (see the module docstring)."""
+
+    envs: int
+    steps: int
+    hidden: tuple[int, ...]
+    unroll: int = 25
+    epochs: int = 8
+    minibatches: int = 4
+    learning_rate: float = 3e-4
+    discount: float = 0.997
+    gae_lambda: float = 0.97
+    entropy: float = 0.003
+    clip: float = 0.15
+    value_coef: float = 0.5
+    grad_clip: float = 0.5
+    reward_scaling: float = 0.01
+
+    @property
+    def iterations(self) -> int:
+        """Rollout + update iterations, a multiple of both arms' parts (so the parts are equal)."""
+        it, m = -(-self.steps // (self.envs * self.unroll)), PARTS_OURS * PARTS_BRAX
+        return -(-it // m) * m
+
+    @property
+    def env_steps(self) -> int:
+        return self.iterations * self.envs * self.unroll
+
+
+def rates(parts: list[tuple[int, float]], total_s: float, warm: int) -> dict:
+    """parts [(env steps, wall s)] in order -> steady env-steps/s (the parts after the first ``warm``) and
+    compile_s: the whole call's wall beyond its steps at that rate."""
+    rest = parts[warm:]
+    sps = sum(s for s, _ in rest) / sum(t for _, t in rest)
+    steps = sum(s for s, _ in parts)
+    return {"env_steps": steps, "env_steps_per_s": sps, "compile_s": max(total_s - steps / sps, 0.0),
+            "train_s": total_s, "parts": [{"env_steps": s, "wall_s": t} for s, t in parts]}
+
+
+def evaluate_policy(policy_fn, params, episodes: int) -> dict:
+    from navlab.sim.evaluation import evaluate
+
+    t = time.time()
+    r = evaluate(policy_fn, params, episodes=episodes)
+    return {"eval_s": time.time() - t, "composite": r.composite, "episodes": episodes, "eval_hash": r.eval_hash,
+            "success": {str(d): v["success"] for d, v in r.per_density.items()},
+            "collision": {str(d): v["collision"] for d, v in r.per_density.items()}}
+
+
+def train_ours(sh: Shared) -> tuple[dict, object, object]:
+    from navlab.sim.nets import NetworkSpec
+    from navlab.sim.train import ppo
+    from navlab.sim.train.common import fit
+
+    cfg = dataclasses.replace(
+        ppo.default_config(), num_envs=sh.envs, total_steps=sh.env_steps, unroll_length=sh.unroll,
+        update_epochs=sh.epochs, num_minibatches=sh.minibatches, learning_rate=sh.learning_rate,
+        discount=sh.discount, gae_lambda=sh.gae_lambda, entropy_coef=sh.entropy, clip_eps=sh.clip,
+        value_coef=sh.value_coef, grad_clip=sh.grad_clip, reward_scaling=sh.reward_scaling,
+        policy=NetworkSpec(hidden=sh.hidden, activation="swish", head="gaussian"),
+        value=NetworkSpec(hidden=sh.hidden, activation="swish", head="scalar"),
+        updates_per_chunk=sh.iterations // PARTS_OURS, checkpoint_every_chunks=10**6)
+    trainer = ppo.make_trainer(cfg)
+    marks: list[tuple[int, float]] = []  # (iterations done, elapsed s) after each chunk
+
+    def progress(report) -> bool:
+        marks.append((report.step, report.elapsed_s))
+        return False
+
+    t = time.time()
+    result = fit(trainer, jax.random.PRNGKey(0), progress=progress)
+    total = time.time() - t
+    parts, prev = [], (0, 0.0)
+    for it, el in marks:
+        parts.append(((it - prev[0]) * trainer.samples_per_step, el - prev[1]))
+        prev = (it, el)
+    rec = rates(parts, total, warm=1)
+    rec["final_metrics"] = {k: float(v) for k, v in result.metrics.items() if k in ("success", "collision", "episodes")} \
+        if isinstance(getattr(result, "metrics", None), dict) else {}
+    return rec, trainer.policy_fn, result.params
+
+
+def train_brax(sh: Shared, stock_autoreset: bool) -> tuple[dict, object, object]:
+    from brax.training.agents.ppo import networks as ppo_networks
+    from brax.training.agents.ppo import train as brax_train
+    from flax import linen
+
+    from benchmarks.peers.brax_nav import BraxNavEnv, brax_policy_fn, install_jax_shims
+
+    install_jax_shims()
+    env = BraxNavEnv()
+    parts: list[tuple[int, float]] = []
+    walls = [0.0]
+
+    def progress(step: int, metrics: dict) -> None:
+        wall = float(metrics["training/walltime"])
+        parts.append((step - (sum(s for s, _ in parts)), wall - walls[-1]))
+        walls.append(wall)
+
+    network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=sh.hidden,
+                                value_hidden_layer_sizes=sh.hidden, activation=linen.swish,
+                                distribution_type="normal", noise_std_type="log", init_noise_std=1.0)
+    t = time.time()
+    make_policy, params, _ = brax_train.train(
+        environment=env, num_timesteps=sh.env_steps, num_envs=sh.envs, episode_length=env.episode_length,
+        wrap_env_fn=functools.partial(env.wrap_for_training, stock_autoreset=stock_autoreset),
+        learning_rate=sh.learning_rate, entropy_cost=sh.entropy, discounting=sh.discount,
+        unroll_length=sh.unroll, batch_size=sh.envs // sh.minibatches, num_minibatches=sh.minibatches,
+        num_updates_per_batch=sh.epochs, normalize_observations=False, reward_scaling=sh.reward_scaling,
+        clipping_epsilon=sh.clip, gae_lambda=sh.gae_lambda, max_grad_norm=sh.grad_clip, normalize_advantage=True,
+        vf_loss_coefficient=sh.value_coef, network_factory=network, seed=0, num_evals=PARTS_BRAX + 1, run_evals=False,
+        progress_fn=progress)
+    total = time.time() - t
+    rec = rates(parts, total, warm=2)
+    rec["autoreset"] = "brax stock (first episode)" if stock_autoreset else "fresh episode (benchmarks.peers)"
+    return rec, brax_policy_fn(make_policy), params
+
+
+def main(argv=None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
+    ap.add_argument("--scale", choices=sorted(SCALES), default="small")
+    ap.add_argument("--steps", type=int, default=None, help="env-step budget of each arm (default: the scale's)")
+    ap.add_argument("--envs", type=int, default=None)
+    ap.add_argument("--episodes", type=int, default=None, help="evaluation episodes per density (100 = pinned)")
+    ap.add_argument("--arms", default="ours,brax")
+    ap.add_argument("--stock-autoreset", action="store_true", help="Brax's own AutoResetWrapper (replays one "
+                    "forest per env; a throughput bound)")
+    ap.add_argument("--tag", default="")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "results"))
+    args = ap.parse_args(argv)
+    scale = SCALES[args.scale]
+    sh = Shared(envs=args.envs or scale["envs"], steps=args.steps or scale["steps"], hidden=scale["hidden"])
+    episodes = args.episodes or scale["episodes"]
+    record = {"benchmark": "peers_brax_ppo", "scale": args.scale, "shared": dataclasses.asdict(sh),
+              "env_steps": sh.env_steps, "episodes_per_density": episodes, "uptime_before": os.getloadavg(),
+              "arms": {}}
+    for arm in args.arms.split(","):
+        print(f"== {arm}: {sh.env_steps} env steps, {sh.envs} envs, hidden {sh.hidden}", flush=True)
+        rec, policy_fn, params = (train_ours(sh) if arm == "ours" else train_brax(sh, args.stock_autoreset))
+        print(f"   {rec['env_steps_per_s']:.0f} env-steps/s incl. updates, compile {rec['compile_s']:.1f} s, "
+              f"train {rec['train_s']:.1f} s", flush=True)
+        rec.update(evaluate_policy(policy_fn, params, episodes))
+        print(f"   composite {rec['composite']:.1f} ({rec['eval_s']:.0f} s to evaluate)", flush=True)
+        record["arms"][arm] = rec
+    a = record["arms"]
+    if "ours" in a and "brax" in a:
+        record["throughput_ratio_ours_over_brax"] = a["ours"]["env_steps_per_s"] / a["brax"]["env_steps_per_s"]
+        record["composite_ours_minus_brax"] = a["ours"]["composite"] - a["brax"]["composite"]
+        record["goal_met"] = bool(record["throughput_ratio_ours_over_brax"] >= 1.5
+                                  and record["composite_ours_minus_brax"] >= 0)
+    record["uptime_after"] = os.getloadavg()
+    record["machine"] = machine()
+    print(f"\n| arm | env-steps/s incl. updates | compile s | train s | composite ({episodes} ep/density) |")
+    print("|---|---|---|---|---|")
+    for arm, r in a.items():
+        print(f"| {arm} | {r['env_steps_per_s']:.0f} | {r['compile_s']:.1f} | {r['train_s']:.1f} | {r['composite']:.1f} |")
+    if "throughput_ratio_ours_over_brax" in record:
+        print(f"ours / brax throughput {record['throughput_ratio_ours_over_brax']:.2f}×, composite "
+              f"{record['composite_ours_minus_brax']:+.1f}; goal (≥ 1.5× at ≥ composite) met: {record['goal_met']}")
+    out = Path(args.out)
+    out.mkdir(parents=True, exist_ok=True)
+    path = out / f"peers_brax_ppo_{args.scale}{'_' + args.tag if args.tag else ''}_{record['machine']['platform']}.json"
+    path.write_text(json.dumps(record, indent=1, default=str))
+    print(f"wrote {path}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
