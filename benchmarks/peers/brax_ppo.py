@@ -45,34 +45,22 @@ PARTS_BRAX = 3  # training epochs (num_evals - 1); the first compiles, and so do
 #                 replicated state comes back with another sharding, so its epoch program compiles twice
 
 
-@dataclasses.dataclass(frozen=True)
-class Shared:
-    """The one configuration both trainers get (see the module docstring)."""
+def shared_config(envs: int, steps: int, hidden: tuple[int, ...]):
+    """The one configuration both trainers get: our PPO's defaults (``ppo.default_config()``, the paper's
+    appendix B) at this scale. Iterations are rounded up to a multiple of both arms' parts (equal parts)."""
+    from navlab.sim.nets import NetworkSpec
+    from navlab.sim.train import ppo
 
-    envs: int
-    steps: int
-    hidden: tuple[int, ...]
-    unroll: int = 25
-    epochs: int = 8
-    minibatches: int = 4
-    learning_rate: float = 3e-4
-    discount: float = 0.997
-    gae_lambda: float = 0.97
-    entropy: float = 0.003
-    clip: float = 0.15
-    value_coef: float = 0.5
-    grad_clip: float = 0.5
-    reward_scaling: float = 0.01
-
-    @property
-    def iterations(self) -> int:
-        """Rollout + update iterations, a multiple of both arms' parts (so the parts are equal)."""
-        it, m = -(-self.steps // (self.envs * self.unroll)), PARTS_OURS * PARTS_BRAX
-        return -(-it // m) * m
-
-    @property
-    def env_steps(self) -> int:
-        return self.iterations * self.envs * self.unroll
+    cfg = dataclasses.replace(ppo.default_config(), num_envs=envs,
+                              policy=NetworkSpec(hidden=hidden, activation="swish", head="gaussian"),
+                              value=NetworkSpec(hidden=hidden, activation="swish", head="scalar"))
+    it, m = -(-steps // cfg.steps_per_iteration), PARTS_OURS * PARTS_BRAX
+    it = -(-it // m) * m
+    if cfg.warmup_steps or cfg.min_lr_ratio != 1.0 or cfg.clip_value or not cfg.normalize_advantages:
+        raise ValueError("ppo.default_config() changed (schedule, value clipping or advantage normalisation): "
+                         "map the change onto Brax's arguments in train_brax before comparing")
+    return dataclasses.replace(cfg, total_steps=it * cfg.steps_per_iteration, updates_per_chunk=it // PARTS_OURS,
+                               checkpoint_every_chunks=10**6)
 
 
 def rates(parts: list[tuple[int, float]], total_s: float, warm: int) -> dict:
@@ -95,19 +83,10 @@ def evaluate_policy(policy_fn, params, episodes: int) -> dict:
             "collision": {str(d): v["collision"] for d, v in r.per_density.items()}}
 
 
-def train_ours(sh: Shared) -> tuple[dict, object, object]:
-    from navlab.sim.nets import NetworkSpec
+def train_ours(cfg) -> tuple[dict, object, object]:
     from navlab.sim.train import ppo
     from navlab.sim.train.common import fit
 
-    cfg = dataclasses.replace(
-        ppo.default_config(), num_envs=sh.envs, total_steps=sh.env_steps, unroll_length=sh.unroll,
-        update_epochs=sh.epochs, num_minibatches=sh.minibatches, learning_rate=sh.learning_rate,
-        discount=sh.discount, gae_lambda=sh.gae_lambda, entropy_coef=sh.entropy, clip_eps=sh.clip,
-        value_coef=sh.value_coef, grad_clip=sh.grad_clip, reward_scaling=sh.reward_scaling,
-        policy=NetworkSpec(hidden=sh.hidden, activation="swish", head="gaussian"),
-        value=NetworkSpec(hidden=sh.hidden, activation="swish", head="scalar"),
-        updates_per_chunk=sh.iterations // PARTS_OURS, checkpoint_every_chunks=10**6)
     trainer = ppo.make_trainer(cfg)
     marks: list[tuple[int, float]] = []  # (iterations done, elapsed s) after each chunk
 
@@ -123,12 +102,10 @@ def train_ours(sh: Shared) -> tuple[dict, object, object]:
         parts.append(((it - prev[0]) * trainer.samples_per_step, el - prev[1]))
         prev = (it, el)
     rec = rates(parts, total, warm=1)
-    rec["final_metrics"] = {k: float(v) for k, v in result.metrics.items() if k in ("success", "collision", "episodes")} \
-        if isinstance(getattr(result, "metrics", None), dict) else {}
     return rec, trainer.policy_fn, result.params
 
 
-def train_brax(sh: Shared, stock_autoreset: bool) -> tuple[dict, object, object]:
+def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
     from brax.training.agents.ppo import networks as ppo_networks
     from brax.training.agents.ppo import train as brax_train
     from flax import linen
@@ -145,18 +122,20 @@ def train_brax(sh: Shared, stock_autoreset: bool) -> tuple[dict, object, object]
         parts.append((step - (sum(s for s, _ in parts)), wall - walls[-1]))
         walls.append(wall)
 
-    network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=sh.hidden,
-                                value_hidden_layer_sizes=sh.hidden, activation=linen.swish,
+    network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=cfg.policy.hidden,
+                                value_hidden_layer_sizes=cfg.value.hidden, activation=linen.swish,
                                 distribution_type="normal", noise_std_type="log", init_noise_std=1.0)
     t = time.time()
     make_policy, params, _ = brax_train.train(
-        environment=env, num_timesteps=sh.env_steps, num_envs=sh.envs, episode_length=env.episode_length,
+        environment=env, num_timesteps=cfg.total_steps, num_envs=cfg.num_envs, episode_length=env.episode_length,
         wrap_env_fn=functools.partial(env.wrap_for_training, stock_autoreset=stock_autoreset),
-        learning_rate=sh.learning_rate, entropy_cost=sh.entropy, discounting=sh.discount,
-        unroll_length=sh.unroll, batch_size=sh.envs // sh.minibatches, num_minibatches=sh.minibatches,
-        num_updates_per_batch=sh.epochs, normalize_observations=False, reward_scaling=sh.reward_scaling,
-        clipping_epsilon=sh.clip, gae_lambda=sh.gae_lambda, max_grad_norm=sh.grad_clip, normalize_advantage=True,
-        vf_loss_coefficient=sh.value_coef, network_factory=network, seed=0, num_evals=PARTS_BRAX + 1, run_evals=False,
+        learning_rate=cfg.learning_rate, entropy_cost=cfg.entropy_coef, discounting=cfg.discount,
+        unroll_length=cfg.unroll_length, batch_size=cfg.num_envs // cfg.num_minibatches,
+        num_minibatches=cfg.num_minibatches, num_updates_per_batch=cfg.update_epochs, normalize_observations=False,
+        reward_scaling=cfg.reward_scaling, clipping_epsilon=cfg.clip_eps, gae_lambda=cfg.gae_lambda,
+        max_grad_norm=cfg.grad_clip, normalize_advantage=cfg.normalize_advantages,
+        vf_loss_coefficient=cfg.value_coef, network_factory=network, seed=0, num_evals=PARTS_BRAX + 1,
+        run_evals=False,
         progress_fn=progress)
     total = time.time() - t
     rec = rates(parts, total, warm=2)
@@ -177,14 +156,14 @@ def main(argv=None) -> int:
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "results"))
     args = ap.parse_args(argv)
     scale = SCALES[args.scale]
-    sh = Shared(envs=args.envs or scale["envs"], steps=args.steps or scale["steps"], hidden=scale["hidden"])
+    cfg = shared_config(args.envs or scale["envs"], args.steps or scale["steps"], scale["hidden"])
     episodes = args.episodes or scale["episodes"]
-    record = {"benchmark": "peers_brax_ppo", "scale": args.scale, "shared": dataclasses.asdict(sh),
-              "env_steps": sh.env_steps, "episodes_per_density": episodes, "uptime_before": os.getloadavg(),
+    record = {"benchmark": "peers_brax_ppo", "scale": args.scale, "shared": {k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, tuple) or v},
+              "env_steps": cfg.total_steps, "episodes_per_density": episodes, "uptime_before": os.getloadavg(),
               "arms": {}}
     for arm in args.arms.split(","):
-        print(f"== {arm}: {sh.env_steps} env steps, {sh.envs} envs, hidden {sh.hidden}", flush=True)
-        rec, policy_fn, params = (train_ours(sh) if arm == "ours" else train_brax(sh, args.stock_autoreset))
+        print(f"== {arm}: {cfg.total_steps} env steps, {cfg.num_envs} envs, hidden {cfg.policy.hidden}", flush=True)
+        rec, policy_fn, params = (train_ours(cfg) if arm == "ours" else train_brax(cfg, args.stock_autoreset))
         print(f"   {rec['env_steps_per_s']:.0f} env-steps/s incl. updates, compile {rec['compile_s']:.1f} s, "
               f"train {rec['train_s']:.1f} s", flush=True)
         rec.update(evaluate_policy(policy_fn, params, episodes))
