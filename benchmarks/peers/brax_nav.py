@@ -29,9 +29,9 @@ What cannot match (Brax's trainer as it is, not a change of ours):
   squashes the mean with tanh and clips log-std; the networks' initialisers differ (Brax: lecun_uniform);
 - the optimiser: both Adam after a global-norm clip of 0.5 over policy and value together; ours may add a
   warm-up / cosine schedule (off here: constant 3e-4, as Brax's);
-- resets: our trainer draws one pool of ``num_envs`` fresh episodes per rollout (one reset per env per 25
-  steps) and selects from it under ``lax.cond``; :class:`FreshAutoReset` computes a batch of resets on
-  every step on which any environment finished (also under ``lax.cond``), which costs Brax more resets.
+- resets: both draw one pool of ``num_envs`` fresh episodes per 25 steps and select from it under
+  ``lax.cond``; ours renews it at the start of each rollout, :class:`FreshAutoReset` every 25 env steps
+  counted from its reset (Brax's unrolls are 25 steps too, so the same boundaries);
 """
 
 from __future__ import annotations
@@ -103,48 +103,68 @@ class BraxNavEnv(brax_base.Env):
         return out.replace(info=state.info)
 
     def wrap_for_training(self, env: brax_base.Env, episode_length: int = 1000, action_repeat: int = 1,
-                          randomization_fn: Any = None, stock_autoreset: bool = False) -> brax_base.Wrapper:
-        """Brax's training wrappers (Vmap, Episode) with :class:`FreshAutoReset` in place of its
-        AutoResetWrapper (``stock_autoreset=True``: Brax's own). The signature is ``wrap_env_fn``'s."""
+                          randomization_fn: Any = None, stock_autoreset: bool = False,
+                          refresh_every: int = 25) -> brax_base.Wrapper:
+        """Brax's training wrappers (Vmap, Episode) with :class:`FreshAutoReset` (its pool renewed every
+        ``refresh_every`` steps: pass the unroll length) in place of its AutoResetWrapper
+        (``stock_autoreset=True``: Brax's own). The leading arguments are ``wrap_env_fn``'s."""
         if randomization_fn is not None:
             raise ValueError("BraxNavEnv has no domain randomisation; pass randomization_fn=None")
         env = brax_wrappers.training.EpisodeWrapper(brax_wrappers.training.VmapWrapper(env), episode_length,
                                                     action_repeat)
         if stock_autoreset:
             return brax_wrappers.training.AutoResetWrapper(env)
-        return FreshAutoReset(env)
+        return FreshAutoReset(env, refresh_every)
 
 
 class FreshAutoReset(brax_base.Wrapper):
-    """Auto-reset onto a newly sampled episode (Brax's AutoResetWrapper restarts the first one).
+    """Auto-reset onto newly sampled episodes drawn the way our trainer draws them (Brax's AutoResetWrapper
+    restarts each environment at its first episode).
 
-    Batched states only (outside VmapWrapper). Each environment's reset key lives in ``info["reset_key"]``
-    [B, 2] (batched, as VmapWrapper maps every leaf) and is split every step; the batch of fresh episodes is
-    computed only on steps where some environment finished.
+    Batched states only (outside VmapWrapper). ``info["reset_pool"]`` holds one fresh episode per environment
+    (our env State, and its observation), renewed every ``refresh_every`` steps (the unroll length: one batch
+    of resets per rollout, as ``ppo.make_trainer``'s reset pool); an environment that finishes continues with
+    its pool episode, selected under ``lax.cond`` only on steps where one finished. Keys: ``info["reset_key"]``
+    [B, 2], split on each renewal; every leaf is batched, as VmapWrapper maps all of them.
     """
+
+    def __init__(self, env: brax_base.Env, refresh_every: int):
+        super().__init__(env)
+        self.refresh_every = refresh_every
+
+    def _pool(self, keys: jax.Array) -> tuple[Any, jax.Array]:
+        fresh = self.env.reset(keys)
+        return fresh.pipeline_state, fresh.obs
 
     def reset(self, rng: jax.Array) -> brax_base.State:
         state = self.env.reset(rng)
-        state.info["reset_key"] = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
+        keys = jax.vmap(lambda k: jax.random.fold_in(k, 1))(rng)
+        state.info["reset_key"] = keys
+        state.info["reset_pool"] = self._pool(keys)
+        state.info["pool_age"] = jnp.zeros(rng.shape[:-1], jnp.int32)
         return state
 
     def step(self, state: brax_base.State, action: jax.Array) -> brax_base.State:
         if "steps" in state.info:  # EpisodeWrapper's counter restarts with the episode, as in Brax's wrapper
             state.info.update(steps=jnp.where(state.done, jnp.zeros_like(state.info["steps"]), state.info["steps"]))
-        keys = jax.vmap(jax.random.split)(state.info["reset_key"])  # [B, 2, 2]
-        key, k_reset = keys[:, 0], keys[:, 1]
+        age, keys, pool = state.info["pool_age"], state.info["reset_key"], state.info["reset_pool"]
+
+        def renew():
+            split = jax.vmap(jax.random.split)(keys)  # [B, 2, 2]
+            return split[:, 0], self._pool(split[:, 1])
+
+        keys, pool = jax.lax.cond((age[0] > 0) & (age[0] % self.refresh_every == 0), renew, lambda: (keys, pool))
         state = state.replace(done=jnp.zeros_like(state.done))
         state = self.env.step(state, action)
+        done = state.done > 0
 
-        def fresh() -> tuple[Any, jax.Array]:
-            new = self.env.reset(k_reset)
-            pick = lambda a, b: jnp.where(state.done.reshape(state.done.shape + (1,) * (a.ndim - 1)) > 0, a, b)  # noqa: E731
-            return (jax.tree_util.tree_map(pick, new.pipeline_state, state.pipeline_state),
-                    pick(new.obs, state.obs))
+        def pick(a, b):
+            return jnp.where(done.reshape(done.shape + (1,) * (a.ndim - 1)), a, b)
 
-        pipeline_state, obs = jax.lax.cond(jnp.any(state.done > 0), fresh,
-                                           lambda: (state.pipeline_state, state.obs))
-        state.info["reset_key"] = key
+        pipeline_state, obs = jax.lax.cond(
+            jnp.any(done), lambda: jax.tree_util.tree_map(pick, pool, (state.pipeline_state, state.obs)),
+            lambda: (state.pipeline_state, state.obs))
+        state.info.update(reset_key=keys, reset_pool=pool, pool_age=age + 1)
         return state.replace(pipeline_state=pipeline_state, obs=obs)
 
 

@@ -13,7 +13,7 @@ normaliser (ours is the identity), seed 0. What still differs: benchmarks/peers/
 
 Timing: each trainer runs its budget in equal parts (ours: 10 chunks of ``fit``; Brax: 3 epochs, its
 ``num_evals=4`` with evaluations off). env-steps/s (rollouts AND updates) counts the parts after the
-warm-up ones (ours: the first; Brax: the first two, as its epoch program compiles twice), compile_s is the
+warm-up ones (ours: the first; Brax: the first two, as its epoch program compiles again on the second), compile_s is the
 whole call's wall (train_s, set-up included) beyond its steps at that rate. Each trained policy then runs the pinned evaluation sweep
 (``navlab.sim.evaluation.evaluate``, ``--episodes`` per density) -> composite. Writes
 ``benchmarks/results/peers_brax_ppo_<scale>[_tag]_<platform>.json`` with ``benchmarks.machine.machine()``.
@@ -41,8 +41,8 @@ SCALES = {
     "paper": {"envs": 512, "steps": 100_000_000, "hidden": (512, 256, 128), "episodes": 100},
 }
 PARTS_OURS = 10  # fit chunks; the first one compiles
-PARTS_BRAX = 3  # training epochs (num_evals - 1); the first compiles, and so does the second: Brax's
-#                 replicated state comes back with another sharding, so its epoch program compiles twice
+PARTS_BRAX = 3  # training epochs (num_evals - 1); the first compiles, and with FreshAutoReset the second
+#                 compiles again (seen with JAX_LOG_COMPILES; not with Brax's stock wrapper)
 
 
 def shared_config(envs: int, steps: int, hidden: tuple[int, ...]):
@@ -128,7 +128,8 @@ def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
     t = time.time()
     make_policy, params, _ = brax_train.train(
         environment=env, num_timesteps=cfg.total_steps, num_envs=cfg.num_envs, episode_length=env.episode_length,
-        wrap_env_fn=functools.partial(env.wrap_for_training, stock_autoreset=stock_autoreset),
+        wrap_env_fn=functools.partial(env.wrap_for_training, stock_autoreset=stock_autoreset,
+                                      refresh_every=cfg.unroll_length),
         learning_rate=cfg.learning_rate, entropy_cost=cfg.entropy_coef, discounting=cfg.discount,
         unroll_length=cfg.unroll_length, batch_size=cfg.num_envs // cfg.num_minibatches,
         num_minibatches=cfg.num_minibatches, num_updates_per_batch=cfg.update_epochs, normalize_observations=False,
