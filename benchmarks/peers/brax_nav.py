@@ -1,8 +1,9 @@
 """Our NavEnv as a Brax environment, so Brax's own PPO trainer (``brax.training.agents.ppo.train``) trains it.
 
     env = BraxNavEnv()                                    # kinematic body, training density 0.04
-    make_policy, params, _ = ppo.train(env, ..., episode_length=env.episode_length,
-                                       wrap_env_fn=env.wrap_for_training)
+    make_policy, params, _ = ppo.train(env, ..., unroll_length=25, episode_length=env.episode_length,
+                                       wrap_env_fn=functools.partial(env.wrap_for_training, refresh_every=25))
+    install_jax_shims()                                   # first: brax 0.14.2 needs a function jax 0.10 hid
     policy_fn = brax_policy_fn(make_policy)               # policy_fn(params, obs) -> command, for evaluate()
 
 What matches our PPO trainer (navlab.sim.train.ppo.make_trainer), so both arms optimise one task:
