@@ -50,6 +50,10 @@ from navlab.sim.nets import clip_command, unit_to_command
 from navlab.sim.train import ppo as ppo_mod
 
 
+#: ``ppo.transition_reward_terms``' terms, reported as Brax metrics (reset and step need the same keys)
+REWARD_TERMS = ("goal", "progress", "collision", "fall", "smoothness")
+
+
 class BraxNavEnv(brax_base.Env):
     """``navlab.sim.env.NavEnv`` behind Brax's ``Env`` interface (one environment; Brax vmaps it).
 
@@ -85,7 +89,7 @@ class BraxNavEnv(brax_base.Env):
 
     def _zero_metrics(self) -> dict:
         zero = jnp.zeros((), jnp.float32)
-        names = [f"reward/{k}" for k in ("goal", "progress", "collision", "fall", "smoothness")]
+        names = [f"reward/{k}" for k in REWARD_TERMS]
         return {**{k: zero for k in names}, "success": zero, "collision": zero}
 
     def reset(self, rng: jax.Array) -> brax_base.State:
@@ -97,7 +101,7 @@ class BraxNavEnv(brax_base.Env):
         one = lambda x: jax.tree_util.tree_map(lambda a: a[None], x)  # noqa: E731  (the terms are batched [B])
         terms = ppo_mod.transition_reward_terms(self.nav, one(s), one(nxt), None, self.ppo_config)
         terms = {k: v[0] for k, v in terms.items()}
-        metrics = {**{f"reward/{k}": terms[k] for k in ("goal", "progress", "collision", "fall", "smoothness")},
+        metrics = {**{f"reward/{k}": terms[k] for k in REWARD_TERMS},
                    "success": (nxt.outcome == ppo_mod.SUCCESS).astype(jnp.float32),
                    "collision": (nxt.outcome == ppo_mod.COLLISION).astype(jnp.float32)}
         out = self._wrap(nxt, sum(terms.values()), metrics)

@@ -156,13 +156,16 @@ def main(argv=None) -> int:
     ap.add_argument("--tag", default="")
     ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "results"))
     args = ap.parse_args(argv)
+    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
+    if not arms or set(arms) - {"ours", "brax"}:
+        ap.error(f"--arms {args.arms!r}: name one or both of ours, brax (comma-separated)")
     scale = SCALES[args.scale]
     cfg = shared_config(args.envs or scale["envs"], args.steps or scale["steps"], scale["hidden"])
     episodes = args.episodes or scale["episodes"]
     record = {"benchmark": "peers_brax_ppo", "scale": args.scale, "shared": {k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, tuple) or v},
               "env_steps": cfg.total_steps, "episodes_per_density": episodes, "uptime_before": os.getloadavg(),
               "arms": {}}
-    for arm in args.arms.split(","):
+    for arm in arms:
         print(f"== {arm}: {cfg.total_steps} env steps, {cfg.num_envs} envs, hidden {cfg.policy.hidden}", flush=True)
         rec, policy_fn, params = (train_ours(cfg) if arm == "ours" else train_brax(cfg, args.stock_autoreset))
         print(f"   {rec['env_steps_per_s']:.0f} env-steps/s incl. updates, compile {rec['compile_s']:.1f} s, "
