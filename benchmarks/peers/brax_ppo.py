@@ -24,7 +24,6 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import functools
-import json
 import os
 import sys
 import time
@@ -33,6 +32,7 @@ from pathlib import Path
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
 from benchmarks.machine import machine  # noqa: E402
+from benchmarks.peers.common import rates, timed_brax_train, write_result  # noqa: E402
 
 import jax  # noqa: E402
 
@@ -61,16 +61,6 @@ def shared_config(envs: int, steps: int, hidden: tuple[int, ...]):
                          "map the change onto Brax's arguments in train_brax before comparing")
     return dataclasses.replace(cfg, total_steps=it * cfg.steps_per_iteration, updates_per_chunk=it // PARTS_OURS,
                                checkpoint_every_chunks=10**6)
-
-
-def rates(parts: list[tuple[int, float]], total_s: float, warm: int) -> dict:
-    """parts [(env steps, wall s)] in order -> steady env-steps/s (the parts after the first ``warm``) and
-    compile_s: the whole call's wall beyond its steps at that rate."""
-    rest = parts[warm:]
-    sps = sum(s for s, _ in rest) / sum(t for _, t in rest)
-    steps = sum(s for s, _ in parts)
-    return {"env_steps": steps, "env_steps_per_s": sps, "compile_s": max(total_s - steps / sps, 0.0),
-            "train_s": total_s, "parts": [{"env_steps": s, "wall_s": t} for s, t in parts]}
 
 
 def evaluate_policy(policy_fn, params, episodes: int) -> dict:
@@ -114,19 +104,11 @@ def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
 
     install_jax_shims()
     env = BraxNavEnv()
-    parts: list[tuple[int, float]] = []
-    walls = [0.0]
-
-    def progress(step: int, metrics: dict) -> None:
-        wall = float(metrics["training/walltime"])
-        parts.append((step - (sum(s for s, _ in parts)), wall - walls[-1]))
-        walls.append(wall)
-
     network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=cfg.policy.hidden,
                                 value_hidden_layer_sizes=cfg.value.hidden, activation=linen.swish,
                                 distribution_type="normal", noise_std_type="log", init_noise_std=1.0)
-    t = time.time()
-    make_policy, params, _ = brax_train.train(
+    rec, make_policy, params = timed_brax_train(
+        brax_train.train, warm=2,
         environment=env, num_timesteps=cfg.total_steps, num_envs=cfg.num_envs, episode_length=env.episode_length,
         wrap_env_fn=functools.partial(env.wrap_for_training, stock_autoreset=stock_autoreset,
                                       refresh_every=cfg.unroll_length),
@@ -135,11 +117,7 @@ def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
         num_minibatches=cfg.num_minibatches, num_updates_per_batch=cfg.update_epochs, normalize_observations=False,
         reward_scaling=cfg.reward_scaling, clipping_epsilon=cfg.clip_eps, gae_lambda=cfg.gae_lambda,
         max_grad_norm=cfg.grad_clip, normalize_advantage=cfg.normalize_advantages,
-        vf_loss_coefficient=cfg.value_coef, network_factory=network, seed=0, num_evals=PARTS_BRAX + 1,
-        run_evals=False,
-        progress_fn=progress)
-    total = time.time() - t
-    rec = rates(parts, total, warm=2)
+        vf_loss_coefficient=cfg.value_coef, network_factory=network, seed=0, num_evals=PARTS_BRAX + 1)
     rec["autoreset"] = "brax stock (first episode)" if stock_autoreset else "fresh episode (benchmarks.peers)"
     return rec, brax_policy_fn(make_policy), params
 
@@ -188,11 +166,7 @@ def main(argv=None) -> int:
     if "throughput_ratio_ours_over_brax" in record:
         print(f"ours / brax throughput {record['throughput_ratio_ours_over_brax']:.2f}×, composite "
               f"{record['composite_ours_minus_brax']:+.1f}; goal (≥ 1.5× at ≥ composite) met: {record['goal_met']}")
-    out = Path(args.out)
-    out.mkdir(parents=True, exist_ok=True)
-    path = out / f"peers_brax_ppo_{args.scale}{'_' + args.tag if args.tag else ''}_{record['machine']['platform']}.json"
-    path.write_text(json.dumps(record, indent=1, default=str))
-    print(f"wrote {path}")
+    write_result(record, args.out, "peers_brax_ppo", args.scale, args.tag)
     return 0
 
 

@@ -14,9 +14,11 @@ rest uniform over the ranges. Regions (first match): standing (all zero), turnin
 from __future__ import annotations
 
 import argparse
+import functools
 import json
 import sys
 from pathlib import Path
+from typing import Callable
 
 import jax
 import jax.numpy as jnp
@@ -37,15 +39,20 @@ def region_of(cmd: np.ndarray) -> np.ndarray:
     return np.select(conds, np.arange(len(REGIONS)))
 
 
-def evaluate_tracking(policy: Go1Policy, *, n_envs: int = 1024, n_steps: int = 500, seed: int = 0,
-                      warmup: int = 50) -> dict:
+def evaluate_tracking(policy: Go1Policy | Callable[[jax.Array], jax.Array], *, n_envs: int = 1024,
+                      n_steps: int = 500, seed: int = 0, warmup: int = 50) -> dict:
     """Roll the frozen policy out; return {"overall": {...}, "regions": {name: {...}}} with
-    err_vx / err_vy / err_vyaw (m/s, rad/s), fall_rate and n_envs per region."""
+    err_vx / err_vy / err_vyaw (m/s, rad/s), fall_rate and n_envs per region. ``policy``: a
+    :class:`Go1Policy`, or any deterministic ``action_fn(obs [B, 48]) -> action [B, 12]`` (jax-traceable;
+    e.g. another trainer's policy, measured the same way)."""
     if n_envs < 1 or n_steps <= warmup:
         raise ValueError(f"n_envs {n_envs} must be ≥ 1 and n_steps {n_steps} > warmup {warmup}")
     cfg = default_joystick_config().replace(noise_level=0.0, resample_steps=10 ** 9, episode_steps=10 ** 9)
     env = JoystickEnv(cfg)
-    params = policy.as_jax()
+    if isinstance(policy, Go1Policy):
+        action_fn = functools.partial(policy_action, policy.as_jax())
+    else:
+        action_fn = policy
     key = jax.random.PRNGKey(seed)
     k_cmd, k_env = jax.random.split(key)
     cmds = jax.vmap(lambda k: sample_command(k, cfg))(jax.random.split(k_cmd, n_envs))
@@ -57,7 +64,7 @@ def evaluate_tracking(policy: Go1Policy, *, n_envs: int = 1024, n_steps: int = 5
 
         def body(carry, t):
             s, alive, sums, count = carry
-            a = policy_action(params, s.obs)
+            a = action_fn(s.obs)
             nxt = jax.vmap(env.step)(s, a)
             fell = nxt.metrics["fall"] > 0
             err = jnp.stack([nxt.metrics["err/vx"], nxt.metrics["err/vy"], nxt.metrics["err/vyaw"]], -1)
