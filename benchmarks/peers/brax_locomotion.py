@@ -26,7 +26,6 @@ each) -> mean |error| of vx, vy, vyaw after a 1 s warm-up and the share of envs 
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import math
@@ -37,8 +36,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.machine import machine  # noqa: E402
-from benchmarks.peers.common import rates, timed_brax_train, write_result  # noqa: E402
+from benchmarks.peers.common import (finish_record, parse_arms, peer_parser, rates, timed_brax_train,  # noqa: E402
+                                     write_result)
 
 import jax  # noqa: E402
 
@@ -121,18 +120,9 @@ def train_brax(cfg, iterations: int) -> tuple[dict, object]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scale", choices=sorted(SCALES), default="small")
-    ap.add_argument("--steps", type=int, default=None, help="env-step budget of each arm (default: the scale's)")
-    ap.add_argument("--envs", type=int, default=None)
+    ap = peer_parser(__doc__, SCALES)
     ap.add_argument("--eval-envs", type=int, default=None, help="envs of the tracking rollout (one command each)")
-    ap.add_argument("--arms", default="ours,brax")
-    ap.add_argument("--tag", default="")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "results"))
-    args = ap.parse_args(argv)
-    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
-    if not arms or set(arms) - {"ours", "brax"}:
-        ap.error(f"--arms {args.arms!r}: name one or both of ours, brax (comma-separated)")
+    args, arms = parse_arms(ap, argv)
     scale = SCALES[args.scale]
     cfg, iterations = shared_config(args.envs or scale["envs"], scale["minibatches"], args.steps or scale["steps"],
                                     scale["hidden"])
@@ -152,15 +142,12 @@ def main(argv=None) -> int:
         print(f"   |err| vx {o['err_vx']:.3f} vy {o['err_vy']:.3f} vyaw {o['err_vyaw']:.3f}, fell "
               f"{o['fall_rate']:.3f} ({rec['eval_s']:.0f} s to evaluate)", flush=True)
         record["arms"][arm] = rec
-    a = record["arms"]
-    if "ours" in a and "brax" in a:
-        record["throughput_ratio_ours_over_brax"] = a["ours"]["env_steps_per_s"] / a["brax"]["env_steps_per_s"]
+    a = finish_record(record)["arms"]
+    if "throughput_ratio_ours_over_brax" in record:
         record["err_sum_ours_minus_brax"] = a["ours"]["err_sum"] - a["brax"]["err_sum"]
         record["fall_rate_ours_minus_brax"] = a["ours"]["fall_rate"] - a["brax"]["fall_rate"]
         record["goal_met"] = bool(record["throughput_ratio_ours_over_brax"] >= 1.5
                                   and record["err_sum_ours_minus_brax"] <= 0 and record["fall_rate_ours_minus_brax"] <= 0)
-    record["uptime_after"] = os.getloadavg()
-    record["machine"] = machine()
     print(f"\n| arm | env-steps/s incl. updates | compile s | train s | |err| vx / vy / vyaw | fall rate "
           f"({eval_envs} envs × {EVAL_STEPS} steps) |")
     print("|---|---|---|---|---|---|")

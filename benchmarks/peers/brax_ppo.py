@@ -21,7 +21,6 @@ whole call's wall (train_s, set-up included) beyond its steps at that rate. Each
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import functools
 import os
@@ -31,8 +30,8 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.machine import machine  # noqa: E402
-from benchmarks.peers.common import rates, timed_brax_train, write_result  # noqa: E402
+from benchmarks.peers.common import (finish_record, parse_arms, peer_parser, rates, timed_brax_train,  # noqa: E402
+                                     write_result)
 
 import jax  # noqa: E402
 
@@ -123,20 +122,11 @@ def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
 
 
 def main(argv=None) -> int:
-    ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
-    ap.add_argument("--scale", choices=sorted(SCALES), default="small")
-    ap.add_argument("--steps", type=int, default=None, help="env-step budget of each arm (default: the scale's)")
-    ap.add_argument("--envs", type=int, default=None)
+    ap = peer_parser(__doc__, SCALES)
     ap.add_argument("--episodes", type=int, default=None, help="evaluation episodes per density (100 = pinned)")
-    ap.add_argument("--arms", default="ours,brax")
     ap.add_argument("--stock-autoreset", action="store_true", help="Brax's own AutoResetWrapper (replays one "
                     "forest per env; a throughput bound)")
-    ap.add_argument("--tag", default="")
-    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "results"))
-    args = ap.parse_args(argv)
-    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
-    if not arms or set(arms) - {"ours", "brax"}:
-        ap.error(f"--arms {args.arms!r}: name one or both of ours, brax (comma-separated)")
+    args, arms = parse_arms(ap, argv)
     scale = SCALES[args.scale]
     cfg = shared_config(args.envs or scale["envs"], args.steps or scale["steps"], scale["hidden"])
     episodes = args.episodes or scale["episodes"]
@@ -151,14 +141,11 @@ def main(argv=None) -> int:
         rec.update(evaluate_policy(policy_fn, params, episodes))
         print(f"   composite {rec['composite']:.1f} ({rec['eval_s']:.0f} s to evaluate)", flush=True)
         record["arms"][arm] = rec
-    a = record["arms"]
-    if "ours" in a and "brax" in a:
-        record["throughput_ratio_ours_over_brax"] = a["ours"]["env_steps_per_s"] / a["brax"]["env_steps_per_s"]
+    a = finish_record(record)["arms"]
+    if "throughput_ratio_ours_over_brax" in record:
         record["composite_ours_minus_brax"] = a["ours"]["composite"] - a["brax"]["composite"]
         record["goal_met"] = bool(record["throughput_ratio_ours_over_brax"] >= 1.5
                                   and record["composite_ours_minus_brax"] >= 0)
-    record["uptime_after"] = os.getloadavg()
-    record["machine"] = machine()
     print(f"\n| arm | env-steps/s incl. updates | compile s | train s | composite ({episodes} ep/density) |")
     print("|---|---|---|---|---|")
     for arm, r in a.items():

@@ -8,7 +8,9 @@ rate (:func:`rates`).
 
 from __future__ import annotations
 
+import argparse
 import json
+import os
 import time
 from pathlib import Path
 from typing import Any, Callable
@@ -39,6 +41,40 @@ def timed_brax_train(train: Callable[..., tuple], warm: int, **kwargs: Any) -> t
     t = time.time()
     make_policy, params, _ = train(progress_fn=progress, run_evals=False, **kwargs)
     return rates(parts, time.time() - t, warm=warm), make_policy, params
+
+
+def peer_parser(doc: str, scales: dict) -> argparse.ArgumentParser:
+    """The options every peer benchmark has: --scale, --steps, --envs, --arms, --tag, --out (a script adds
+    its own, then reads the arms with :func:`parse_arms`)."""
+    ap = argparse.ArgumentParser(description=doc.split("\n\n")[0])
+    ap.add_argument("--scale", choices=sorted(scales), default="small")
+    ap.add_argument("--steps", type=int, default=None, help="env-step budget of each arm (default: the scale's)")
+    ap.add_argument("--envs", type=int, default=None)
+    ap.add_argument("--arms", default="ours,brax")
+    ap.add_argument("--tag", default="")
+    ap.add_argument("--out", default=str(Path(__file__).resolve().parents[1] / "results"))
+    return ap
+
+
+def parse_arms(ap: argparse.ArgumentParser, argv=None) -> tuple[argparse.Namespace, list[str]]:
+    """(args, arms): --arms as a list of "ours" / "brax", refusing any other name."""
+    args = ap.parse_args(argv)
+    arms = [a.strip() for a in args.arms.split(",") if a.strip()]
+    if not arms or set(arms) - {"ours", "brax"}:
+        ap.error(f"--arms {args.arms!r}: name one or both of ours, brax (comma-separated)")
+    return args, arms
+
+
+def finish_record(record: dict) -> dict:
+    """Add the throughput ratio ours / Brax (where both arms ran), the load after and the machine."""
+    from benchmarks.machine import machine
+
+    a = record["arms"]
+    if "ours" in a and "brax" in a:
+        record["throughput_ratio_ours_over_brax"] = a["ours"]["env_steps_per_s"] / a["brax"]["env_steps_per_s"]
+    record["uptime_after"] = os.getloadavg()
+    record["machine"] = machine()
+    return record
 
 
 def write_result(record: dict, out: str | Path, name: str, scale: str, tag: str = "") -> Path:
