@@ -74,6 +74,19 @@ def test_tracking_report_writes_table_plot_and_json(tmp_path):
 
 
 @pytest.mark.slow
+def test_tracking_measures_an_action_fn_as_it_measures_a_policy_file():
+    """Another trainer's deterministic policy (benchmarks/peers: Brax's) is measured by the same rollout."""
+    from functools import partial
+
+    from navlab.sim.locomotion.report import evaluate_tracking
+
+    pol = wlib.untrained_policy(hidden=(16,))
+    by_file = evaluate_tracking(pol, n_envs=4, n_steps=55)
+    by_fn = evaluate_tracking(partial(wlib.policy_action, pol.as_jax()), n_envs=4, n_steps=55)
+    assert by_fn["overall"] == by_file["overall"] and by_fn["overall"]["n_envs"] == 4
+
+
+@pytest.mark.slow
 def test_time_limit_stops_early_and_still_leaves_a_recorded_policy(tmp_path):
     from navlab.sim.locomotion.train import default_loco_config, train
 
