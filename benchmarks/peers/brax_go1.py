@@ -32,6 +32,8 @@ What matches our locomotion trainer (navlab.sim.locomotion.train.LocoTrainer), s
   takes its place and does only the rest of its job: zero ``done`` before the step and restart the
   episode counter where the previous step ended one. So both arms reset the same way, with the same
   cost (one vmapped ``reset`` per step, selected with ``where``, inside our env).
+- the optimiser: both Adam at a constant 3e-4 after a global-norm clip of 1 over policy and value together;
+  4 epochs of minibatches of equal size (one unroll per env per update).
 
 What cannot match (Brax's trainer as it is, not a change of ours):
 - truncation: ours bootstraps a truncated step with the critic's value of the terminal critic observation
@@ -45,7 +47,6 @@ What cannot match (Brax's trainer as it is, not a change of ours):
 - the policy head: Brax's Gaussian (``distribution_type="normal"``, state-independent log-std from
   std e^-1, as ours starts) has an unbounded mean; ours squashes the mean with tanh; initialisers differ
   (Brax: lecun_uniform; ours: ``navlab.sim.nets.mlp_init``, last actor layer scaled by 0.01);
-- the optimiser: both Adam at a constant 3e-4 after a global-norm clip of 1 over policy and value together.
 """
 
 from __future__ import annotations
