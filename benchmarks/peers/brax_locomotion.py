@@ -134,7 +134,9 @@ def main(argv=None) -> int:
               "arms": {}}
     for arm in arms:
         print(f"== {arm}: {steps} env steps, {cfg.num_envs} envs, hidden {cfg.policy_hidden}", flush=True)
+        load_before = os.getloadavg()
         rec, policy = train_ours(cfg) if arm == "ours" else train_brax(cfg, iterations)
+        rec["load_avg_before_after"] = [load_before, os.getloadavg()]  # (1, 5, 15 min): other work skews rates
         print(f"   {rec['env_steps_per_s']:.0f} env-steps/s incl. updates, compile {rec['compile_s']:.1f} s, "
               f"train {rec['train_s']:.1f} s", flush=True)
         rec.update(tracking(policy, eval_envs))
