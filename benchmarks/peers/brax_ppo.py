@@ -2,7 +2,7 @@
 
     python benchmarks/peers/brax_ppo.py --scale small            # CPU: hidden (64, 64), 128 envs, 2.4 M steps
     python benchmarks/peers/brax_ppo.py --scale paper            # GPU: hidden (512, 256, 128), 512 envs, 1e8 steps
-    [--steps N] [--envs B] [--episodes E] [--arms ours,brax] [--stock-autoreset] [--tag NAME]
+    [--steps N] [--envs B] [--episodes E] [--arms ours,brax] [--stock-autoreset] [--update lite] [--tag NAME]
 
 Both arms get one configuration: step budget, num_envs, unroll 25, 8 epochs × 4 minibatches (Brax:
 ``num_updates_per_batch`` 8, ``batch_size`` = num_envs / 4, so one unroll per env per update and
@@ -126,9 +126,13 @@ def main(argv=None) -> int:
     ap.add_argument("--episodes", type=int, default=None, help="evaluation episodes per density (100 = pinned)")
     ap.add_argument("--stock-autoreset", action="store_true", help="Brax's own AutoResetWrapper (replays one "
                     "forest per env; a throughput bound)")
+    ap.add_argument("--update", choices=["full", "lite"], default="full", help="lite: 1 epoch × 1 minibatch per "
+                    "rollout in both arms, so full − lite is 31/32 of the update's time and lite ≈ the rollout's")
     args, arms = parse_arms(ap, argv)
     scale = SCALES[args.scale]
     cfg = shared_config(args.envs or scale["envs"], args.steps or scale["steps"], scale["hidden"])
+    if args.update == "lite":
+        cfg = dataclasses.replace(cfg, update_epochs=1, num_minibatches=1)
     episodes = args.episodes or scale["episodes"]
     record = {"benchmark": "peers_brax_ppo", "scale": args.scale, "shared": {k: v for k, v in dataclasses.asdict(cfg).items() if not isinstance(v, tuple) or v},
               "env_steps": cfg.total_steps, "episodes_per_density": episodes, "uptime_before": os.getloadavg(),
