@@ -1,7 +1,7 @@
 """Our Go1 joystick task (``navlab.sim.locomotion.joystick.JoystickEnv``) as a Brax environment, so Brax's
 own PPO trainer (``brax.training.agents.ppo.train``) trains it beside our ``LocoTrainer``.
 
-    install_jax_shims()                                   # first: brax 0.14.2 needs a function jax 0.10 hid
+    install_jax_shims()                                   # first (peers.common): brax 0.14.2 needs a function jax 0.10 hid
     env = BraxGo1Env()                                    # Playground-style flat floor, 1000-step episodes
     make_policy, params, _ = ppo.train(env, ..., episode_length=env.episode_length,
                                        wrap_env_fn=env.wrap_for_training,

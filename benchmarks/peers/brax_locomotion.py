@@ -97,7 +97,7 @@ def train_brax(cfg, iterations: int) -> tuple[dict, object]:
     from flax import linen
 
     from benchmarks.peers.brax_go1 import CRITIC_KEY, OBS_KEY, BraxGo1Env, brax_action_fn
-    from benchmarks.peers.brax_nav import install_jax_shims
+    from benchmarks.peers.common import install_jax_shims
 
     install_jax_shims()
     env = BraxGo1Env(cfg.env)

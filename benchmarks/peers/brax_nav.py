@@ -3,7 +3,7 @@
     env = BraxNavEnv()                                    # kinematic body, training density 0.04
     make_policy, params, _ = ppo.train(env, ..., unroll_length=25, episode_length=env.episode_length,
                                        wrap_env_fn=functools.partial(env.wrap_for_training, refresh_every=25))
-    install_jax_shims()                                   # first: brax 0.14.2 needs a function jax 0.10 hid
+    install_jax_shims()                                   # first (peers.common): brax 0.14.2 needs a function jax 0.10 hid
     policy_fn = brax_policy_fn(make_policy)               # policy_fn(params, obs) -> command, for evaluate()
 
 What matches our PPO trainer (navlab.sim.train.ppo.make_trainer), so both arms optimise one task:
@@ -171,16 +171,6 @@ class FreshAutoReset(brax_base.Wrapper):
             lambda: (state.pipeline_state, state.obs))
         state.info.update(reset_key=keys, reset_pool=pool, pool_age=age + 1)
         return state.replace(pipeline_state=pipeline_state, obs=obs)
-
-
-def install_jax_shims() -> None:
-    """Brax 0.14.2's trainers call ``jax.device_put_replicated``, which our pinned jax (0.10+) has turned
-    into an AttributeError (deprecated since 0.8); jax still ships the function under ``jax._src.api``,
-    so it is put back for this process only (benchmarks, never navlab or the servers)."""
-    if "device_put_replicated" not in vars(jax):
-        from jax._src import api
-
-        jax.device_put_replicated = api.device_put_replicated
 
 
 def brax_policy_fn(make_policy: Callable) -> Callable[[Any, jax.Array], jax.Array]:

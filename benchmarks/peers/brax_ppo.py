@@ -99,7 +99,8 @@ def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
     from brax.training.agents.ppo import train as brax_train
     from flax import linen
 
-    from benchmarks.peers.brax_nav import BraxNavEnv, brax_policy_fn, install_jax_shims
+    from benchmarks.peers.brax_nav import BraxNavEnv, brax_policy_fn
+    from benchmarks.peers.common import install_jax_shims
 
     install_jax_shims()
     env = BraxNavEnv()

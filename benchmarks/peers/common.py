@@ -1,5 +1,5 @@
 """What the peer benchmarks share (``brax_ppo.py`` on NavEnv, ``brax_locomotion.py`` on the Go1 joystick):
-the timing method, Brax's trainer timed by its own epochs, and the JSON result file.
+the timing method, Brax's trainer timed by its own epochs, the jax shim Brax needs, and the JSON result file.
 
 Timing: a trainer runs its budget in equal parts; env-steps/s (rollouts AND updates) counts the parts after
 the warm-up ones, compile_s is the whole call's wall (train_s, set-up included) beyond its steps at that
@@ -24,6 +24,18 @@ def rates(parts: list[tuple[int, float]], total_s: float, warm: int) -> dict:
     steps = sum(s for s, _ in parts)
     return {"env_steps": steps, "env_steps_per_s": sps, "compile_s": max(total_s - steps / sps, 0.0),
             "train_s": total_s, "parts": [{"env_steps": s, "wall_s": t} for s, t in parts]}
+
+
+def install_jax_shims() -> None:
+    """Brax 0.14.2's trainers call ``jax.device_put_replicated``, which our pinned jax (0.10+) has turned
+    into an AttributeError (deprecated since 0.8); jax still ships the function under ``jax._src.api``,
+    so it is put back for this process only (benchmarks, never navlab or the servers)."""
+    import jax
+
+    if "device_put_replicated" not in vars(jax):
+        from jax._src import api
+
+        jax.device_put_replicated = api.device_put_replicated
 
 
 def timed_brax_train(train: Callable[..., tuple], warm: int, **kwargs: Any) -> tuple[dict, Callable, Any]:
