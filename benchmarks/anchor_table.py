@@ -2,6 +2,7 @@
 
     python benchmarks/anchor_table.py PARADIGM [PARADIGM ...] [--seeds 3] [--scale paper|tiny]
         [--episodes 100] [--heldout-episodes 300] [--baseline] [--data DIR] [--budget-s N] [--envs N]
+        [--filter collision-cone]
     python benchmarks/anchor_table.py --projection [--results DIR] [--experiments 79]
 
 PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), pil-trajectory, iql (the
@@ -17,7 +18,9 @@ density, 100 = the cards' sweep) and on a held-out set (forest seed ``HELDOUT_SE
 ``--heldout-episodes`` per density) -> mean ± sd of the composite, the bootstrap and t intervals
 (``cards/stats.py``), per-density success, wall-clock split into datagen / setup / compile / train /
 evaluate. ``--baseline`` also trains seed 0 alone (``fit``) in the same run: the S-seed / 1-seed wall
-ratio (goal ≤ 1.5× BC / IQL / trajectory, ≤ 2× PPO). ``--budget-s N`` stops a training program after
+ratio (goal ≤ 1.5× BC / IQL / trajectory, ≤ 2× PPO). ``--filter NAME`` also evaluates every
+trained seed, frozen, under a built-in inference-time filter (the paper's collision cone on the DAgger
+student). ``--budget-s N`` stops a training program after
 N seconds (every seed still running is cancelled; the record says so and how far it got), so a run
 fits one device call. Writes ``results/anchor_<paradigm>[_<scale>]_<platform>.json`` per paradigm.
 
@@ -49,6 +52,8 @@ PAPER = {"pil-control": 78.72, "pil-trajectory": 63.39, "iql": 62.98, "iql-clean
 PARADIGMS = {"pil-control": ("pil-control", {}), "pil-trajectory": ("pil-trajectory", {}), "iql": ("iql", {}),
              "iql-clean": ("iql", {"action_noise": (0.0, 0.0, 0.0)}), "ppo": ("ppo", {}),
              "privileged-ppo": ("ppo-privileged", {}), "dagger": ("dagger", {})}
+#: (paradigm, inference-time filter) -> the paper's composite of that design (its headline filter row)
+PAPER_FILTERED = {("dagger", "collision-cone"): 92.43}
 GOAL_RATIO = {"ppo": 2.0, "privileged-ppo": 2.0}  # others 1.5
 OFFLINE_CHUNK = 10_000  # updates per chunk (one held-out evaluation each) at paper scale
 PAPER_ENVS = 4096  # PPO envs per seed at paper scale (benchmarks/results/paper_ppo_gpu.json)
@@ -241,6 +246,20 @@ def summarise(evals: list[dict], which: str) -> dict:
             "episodes_per_density": int(n[0, 0])}
 
 
+def evaluate_filtered(exp, cfg, params: list, args) -> dict:
+    """Each trained seed, frozen, under the built-in filter ``args.filter`` (appended to the anchor's own
+    filters), on both evaluation sets: what a card of the inference-time class on this anchor reports."""
+    from navlab.lab.trainers import make_policy
+    from navlab.lab.workspace import FilterSpec
+
+    filtered = exp.model_copy(update={"filters": [*exp.filters, FilterSpec(name=args.filter)]})
+    policy_fn, t = make_policy(filtered, cfg), time.perf_counter()
+    evals = [evaluate_seed(policy_fn, p, exp.body, args.episodes, args.heldout_episodes) for p in params]
+    return {"filter": args.filter, "paper": PAPER_FILTERED.get((exp.paradigm, args.filter)),
+            "evaluate_s": time.perf_counter() - t, "per_seed": evals,
+            "pinned": summarise(evals, "pinned"), "heldout": summarise(evals, "heldout")}
+
+
 def _overlap(a, b) -> bool | None:
     return None if a is None or b is None else bool(a[0] <= b[1] and b[0] <= a[1])
 
@@ -292,6 +311,8 @@ def run_paradigm(paradigm: str, args, tmp: str, save=lambda record: None) -> dic
     record["per_seed"] = evals
     record["pinned"], record["heldout"] = summarise(evals, "pinned"), summarise(evals, "heldout")
     record["sets_agree"] = _overlap(record["pinned"]["bootstrap_ci"], record["heldout"]["bootstrap_ci"])
+    if args.filter:  # the same frozen seeds under an inference-time filter: a design of its own class
+        record["filtered"] = evaluate_filtered(exp, cfg, params, args)
     record["machine"] = machine()
     if args.baseline:
         save(record)
@@ -343,6 +364,14 @@ def print_table(records: list[dict]) -> None:
         print(f"| {r['paradigm']} | {len(r['seeds'])} | {_ms(p)} | {_ci(p['bootstrap_ci'])} | {_ms(h)} | "
               f"{_ci(h['bootstrap_ci'])} | {paper} | {succ} | {r['datagen_measured_s']:.0f} / {compile_s} / "
               f"{tm['train_s']:.0f} / {r['evaluate_s']:.0f} | {ratio} |")
+        f = r.get("filtered")
+        if f:
+            fp, fh = f["pinned"], f["heldout"]
+            fsucc = " ".join(f"{v:.2f}".lstrip("0") or "0" for v in fp["success"].values())
+            fpaper = f"{f['paper']:.2f}" if f["paper"] is not None else "—"
+            print(f"| {r['paradigm']} + {f['filter']} (frozen) | {len(r['seeds'])} | {_ms(fp)} | "
+                  f"{_ci(fp['bootstrap_ci'])} | {_ms(fh)} | {_ci(fh['bootstrap_ci'])} | {fpaper} | {fsucc} | "
+                  f"— / — / — / {f['evaluate_s']:.0f} | — |")
         if tm.get("budget_stopped"):
             print(f"  ({r['paradigm']}: training stopped by --budget-s {r['budget_s']} after "
                   f"{[x['steps'] for x in r['runs']]} steps per seed)")
@@ -416,6 +445,8 @@ def main(argv=None) -> int:
     ap.add_argument("--transitions", type=int, default=None, help="demonstrations to generate, for smoke runs")
     ap.add_argument("--data", default=None, help="keep / reuse generated datasets in this folder")
     ap.add_argument("--gen-batch", type=int, default=None, help="datagen envs (8192 at paper scale, 64 tiny)")
+    ap.add_argument("--filter", default=None, help="also evaluate every trained seed under this built-in "
+                    "inference-time filter (e.g. collision-cone on dagger)")
     ap.add_argument("--out", default=str(RESULTS))
     ap.add_argument("--projection", action="store_true", help="print the ablation's projected cost from the records")
     ap.add_argument("--results", default=str(RESULTS), help="where --projection reads anchor_*.json")
@@ -429,6 +460,11 @@ def main(argv=None) -> int:
         ap.error(f"paradigm(s) {unknown or 'none given'}: choose from {', '.join(PARADIGMS)}")
     if args.seeds < 1:
         ap.error("--seeds must be ≥ 1")
+    if args.filter:
+        from navlab.sim.filter_configs import FILTER_CONFIGS
+
+        if args.filter not in FILTER_CONFIGS:
+            ap.error(f"--filter {args.filter!r}: the built-in filters are {', '.join(FILTER_CONFIGS)}")
     args.gen_batch = args.gen_batch or (8192 if args.scale == "paper" else 64)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
