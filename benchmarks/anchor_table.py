@@ -350,27 +350,29 @@ def _ms(s: dict) -> str:
     return f"{s['mean']:.1f} ± {s['sd']:.1f}" if s["sd"] is not None else f"{s['mean']:.1f}"
 
 
+def _succ(s: dict) -> str:
+    return " ".join(f"{v:.2f}".lstrip("0") or "0" for v in s["success"].values())
+
+
 def print_table(records: list[dict]) -> None:
     print("\n| paradigm | seeds | composite (pinned) | bootstrap CI | held-out | held-out CI | paper | success "
           ".01 .02 .04 .08 .12 .16 | datagen / compile / train / eval s | S/1 wall |")
     print("|---|---|---|---|---|---|---|---|---|---|")
     for r in records:
         p, h, tm = r["pinned"], r["heldout"], r["timing"]
-        succ = " ".join(f"{v:.2f}".lstrip("0") or "0" for v in p["success"].values())
         b = r.get("baseline")
         ratio = f"{b['wall_ratio']:.2f}× (goal ≤ {b.get('goal_ratio', 1.5)}×)" if b else "—"
         compile_s = f"{tm['compile_s']:.0f}" if tm.get("compile_s") is not None else "—"
         paper = f"{r['paper']:.2f}" if r["paper"] is not None else "—"
         print(f"| {r['paradigm']} | {len(r['seeds'])} | {_ms(p)} | {_ci(p['bootstrap_ci'])} | {_ms(h)} | "
-              f"{_ci(h['bootstrap_ci'])} | {paper} | {succ} | {r['datagen_measured_s']:.0f} / {compile_s} / "
+              f"{_ci(h['bootstrap_ci'])} | {paper} | {_succ(p)} | {r['datagen_measured_s']:.0f} / {compile_s} / "
               f"{tm['train_s']:.0f} / {r['evaluate_s']:.0f} | {ratio} |")
         f = r.get("filtered")
         if f:
             fp, fh = f["pinned"], f["heldout"]
-            fsucc = " ".join(f"{v:.2f}".lstrip("0") or "0" for v in fp["success"].values())
             fpaper = f"{f['paper']:.2f}" if f["paper"] is not None else "—"
             print(f"| {r['paradigm']} + {f['filter']} (frozen) | {len(r['seeds'])} | {_ms(fp)} | "
-                  f"{_ci(fp['bootstrap_ci'])} | {_ms(fh)} | {_ci(fh['bootstrap_ci'])} | {fpaper} | {fsucc} | "
+                  f"{_ci(fp['bootstrap_ci'])} | {_ms(fh)} | {_ci(fh['bootstrap_ci'])} | {fpaper} | {_succ(fp)} | "
                   f"— / — / — / {f['evaluate_s']:.0f} | — |")
         if tm.get("budget_stopped"):
             print(f"  ({r['paradigm']}: training stopped by --budget-s {r['budget_s']} after "
