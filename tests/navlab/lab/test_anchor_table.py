@@ -36,9 +36,16 @@ def _check(record: dict, paradigm: str) -> None:
 def test_driver_offline_and_online_then_projection(tmp_path, capsys):
     out, data = tmp_path / "out", tmp_path / "data"
     args = [*SMOKE, "--out", str(out), "--data", str(data)]
-    assert anchor_table.main(["pil-control", *args, "--baseline", "--transitions", "2000", "--steps", "200"]) == 0
+    assert anchor_table.main(["pil-control", *args, "--baseline", "--transitions", "2000", "--steps", "200",
+                              "--filter", "collision-cone"]) == 0
     bc = json.loads((out / "anchor_pil-control_tiny_cpu.json").read_text())
     _check(bc, "pil-control")
+    # the same trained seeds, frozen under the filter, on both sets: a row of its own in the table
+    f = bc["filtered"]
+    assert f["filter"] == "collision-cone" and f["paper"] is None  # the paper reports the cone on DAgger only
+    for which, episodes in (("pinned", 2), ("heldout", 3)):
+        assert f[which]["episodes_per_density"] == episodes and len(f[which]["per_seed"]) == 2
+    assert "| pil-control + collision-cone (frozen) | 2 |" in capsys.readouterr().out
     assert bc["dataset"]["action_noise"] == [0.3, 0.0, 0.5] and not bc["datagen_reused"]
     assert [r["steps"] for r in bc["runs"]] == [200, 200]
     # the baseline trained seed 0 alone and stopped where seed 0 of the program did
@@ -58,3 +65,11 @@ def test_driver_offline_and_online_then_projection(tmp_path, capsys):
     # PPO's training is extrapolated from the chunk it ran to its planned steps
     assert proj["per_paradigm"]["ppo"]["train"] == pytest.approx(2 * ppo["timing"]["train_s"])
     assert proj["even_mix_gpu_hours"] > 0
+
+
+def test_unknown_filter_is_refused_with_the_built_in_names(capsys):
+    with pytest.raises(SystemExit) as exc:
+        anchor_table.main(["dagger", "--filter", "cone"])
+    assert exc.value.code == 2
+    err = capsys.readouterr().err
+    assert "--filter 'cone'" in err and "collision-cone" in err
