@@ -535,11 +535,8 @@ def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None)
         params = ts.learner.params
         # 1. fresh episodes for the environments that finish during this rollout
         pool = reset(jax.random.split(k_pool, pool_size))
-        picks = (jnp.broadcast_to(jnp.arange(B), (T, B)) if pool_size == B
-                 else jax.random.randint(k_pick, (T, B), 0, pool_size))
-        # a full pool is env i's own fresh episode for env i: no gather (an identity copy of the pool per step)
-        picked = (lambda pick: pool) if pool_size == B else (
-            lambda pick: jax.tree_util.tree_map(lambda x: x[pick], pool))
+        # a full pool is env i's own fresh episode for env i: no picks, no gather (an identity copy per step)
+        picks = None if pool_size == B else jax.random.randint(k_pick, (T, B), 0, pool_size)
 
         # 2. rollout: T steps of act + env.step on B environments, auto-reset from the pool
         def env_step(s, xs):
@@ -551,7 +548,8 @@ def make_trainer(config: PPOConfig, data: Any = None, *, env_config: Any = None)
             reward = sum(terms.values())
             # the gather + select touch every env's planner field: only on steps where one finished
             s_next = jax.lax.cond(jnp.any(nxt.done),
-                                  lambda: merge(nxt.done, picked(pick), nxt),
+                                  lambda: merge(nxt.done, pool if pick is None else
+                                                jax.tree_util.tree_map(lambda x: x[pick], pool), nxt),
                                   lambda: nxt)
             step = Rollout(obs=s.obs, critic_obs=critic_obs, action=action, log_prob=log_prob, value=value,
                            reward=reward * config.reward_scaling, done=nxt.done.astype(jnp.float32))
