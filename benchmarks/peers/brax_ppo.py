@@ -94,19 +94,26 @@ def train_ours(cfg) -> tuple[dict, object, object]:
     return rec, trainer.policy_fn, result.params
 
 
-def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
+def brax_network_factory(cfg):
+    """Brax's ``make_ppo_networks`` at our configuration's sizes: swish MLPs, a Gaussian with a
+    state-independent log-std from std 1 (call it with (obs size, action size))."""
     from brax.training.agents.ppo import networks as ppo_networks
-    from brax.training.agents.ppo import train as brax_train
     from flax import linen
+
+    return functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=cfg.policy.hidden,
+                             value_hidden_layer_sizes=cfg.value.hidden, activation=linen.swish,
+                             distribution_type="normal", noise_std_type="log", init_noise_std=1.0)
+
+
+def train_brax(cfg, stock_autoreset: bool) -> tuple[dict, object, object]:
+    from brax.training.agents.ppo import train as brax_train
 
     from benchmarks.peers.brax_nav import BraxNavEnv, brax_policy_fn
     from benchmarks.peers.common import install_jax_shims
 
     install_jax_shims()
     env = BraxNavEnv()
-    network = functools.partial(ppo_networks.make_ppo_networks, policy_hidden_layer_sizes=cfg.policy.hidden,
-                                value_hidden_layer_sizes=cfg.value.hidden, activation=linen.swish,
-                                distribution_type="normal", noise_std_type="log", init_noise_std=1.0)
+    network = brax_network_factory(cfg)
     rec, make_policy, params = timed_brax_train(
         brax_train.train, warm=2,
         environment=env, num_timesteps=cfg.total_steps, num_envs=cfg.num_envs, episode_length=env.episode_length,

@@ -23,7 +23,7 @@ from pathlib import Path
 
 sys.path.insert(0, str(Path(__file__).resolve().parents[2]))
 
-from benchmarks.peers.brax_ppo import SCALES, shared_config  # noqa: E402
+from benchmarks.peers.brax_ppo import SCALES, brax_network_factory, shared_config  # noqa: E402
 from benchmarks.peers.common import install_jax_shims, parse_arms, peer_parser, write_result  # noqa: E402
 
 import jax  # noqa: E402
@@ -64,13 +64,9 @@ def brax(cfg, key, repeats: int) -> dict:
     from brax.training import gradients, types
     from brax.training.acme import running_statistics, specs
     from brax.training.agents.ppo import losses as ppo_losses
-    from brax.training.agents.ppo import networks as ppo_networks
-    from flax import linen
 
     T, B, epochs, mbs = cfg.unroll_length, cfg.num_envs, cfg.update_epochs, cfg.num_minibatches
-    net = ppo_networks.make_ppo_networks(75, 3, policy_hidden_layer_sizes=cfg.policy.hidden,
-                                         value_hidden_layer_sizes=cfg.value.hidden, activation=linen.swish,
-                                         distribution_type="normal", noise_std_type="log", init_noise_std=1.0)
+    net = brax_network_factory(cfg)(75, 3)
     params = ppo_losses.PPONetworkParams(policy=net.policy_network.init(key), value=net.value_network.init(key))
     norm = running_statistics.init_state(specs.Array((75,), jnp.float32))
     optimizer = optax.chain(optax.clip_by_global_norm(cfg.grad_clip), optax.adam(cfg.learning_rate))
