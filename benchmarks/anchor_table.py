@@ -231,7 +231,7 @@ def evaluate_seed(policy_fn, params, body: str, episodes: int, heldout_episodes:
         r = evaluate(policy_fn, params, body=body, **kw)
         out[name] = {"composite": r.composite, "eval_s": time.perf_counter() - t, "episodes": kw["episodes"],
                      "eval_hash": r.eval_hash, "forests_hash": r.forests_hash,
-                     **{k: {str(d): v[k] for d, v in r.per_density.items()} for k in ("success", "collision", "timeout")}}
+                     **r.rates("success", "collision", "timeout")}
     return out
 
 

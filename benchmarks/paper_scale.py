@@ -41,10 +41,7 @@ def evaluate_policy(policy_fn, params) -> dict:
     t = time.time()
     result = evaluate(policy_fn, params, episodes=EPISODES, body=BODY)
     return {"eval_s": time.time() - t, "composite": result.composite,
-            "success": {str(d): r["success"] for d, r in result.per_density.items()},
-            "collision": {str(d): r["collision"] for d, r in result.per_density.items()},
-            "timeout": {str(d): r["timeout"] for d, r in result.per_density.items()},
-            "episodes": EPISODES, "eval_hash": result.eval_hash}
+            **result.rates("success", "collision", "timeout"), "episodes": EPISODES, "eval_hash": result.eval_hash}
 
 
 def expert_data(args, record: dict, tmp: str) -> dict:

@@ -70,7 +70,7 @@ def in_process(lab: Path, design: Design, checkpoint: str, episodes: int, obs: n
         start = time.perf_counter()
         result = evaluate(policy, params, episodes=episodes, body=exp.body)
         out.update(composite=result.composite, eval_hash=result.eval_hash, wall_s=time.perf_counter() - start,
-                   success_by_density={str(k): float(v["success"]) for k, v in result.per_density.items()})
+                   success_by_density=result.rates("success")["success"])
     return out
 
 

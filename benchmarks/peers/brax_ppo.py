@@ -68,8 +68,7 @@ def evaluate_policy(policy_fn, params, episodes: int) -> dict:
     t = time.time()
     r = evaluate(policy_fn, params, episodes=episodes)
     return {"eval_s": time.time() - t, "composite": r.composite, "episodes": episodes, "eval_hash": r.eval_hash,
-            "success": {str(d): v["success"] for d, v in r.per_density.items()},
-            "collision": {str(d): v["collision"] for d, v in r.per_density.items()}}
+            **r.rates("success", "collision")}
 
 
 def train_ours(cfg) -> tuple[dict, object, object]:

@@ -61,6 +61,10 @@ class EvalResult:
             "wall_s": self.wall_s,
         }
 
+    def rates(self, *names: str) -> dict[str, dict[str, float]]:
+        """{name: {density as a string: that per-density figure}} for each name (a JSON record's shape)."""
+        return {n: {str(d): float(v[n]) for d, v in self.per_density.items()} for n in names}
+
 
 @functools.lru_cache(maxsize=4)
 def evaluation_set(ec: EvalConfig | None = None) -> dict[str, Any]:

@@ -46,6 +46,9 @@ def test_nan_policy_fails_every_episode():
     for v in r.per_density.values():
         assert v["invalid_action"] == 1.0 and v["success"] == 0.0
     assert len(r.eval_hash) == 64 and "per_density" in r.to_dict()
+    # the JSON-ready view records keep: one {density: rate} map per named figure
+    assert r.rates("success", "invalid_action") == {"success": {"0.04": 0.0, "0.16": 0.0},
+                                                     "invalid_action": {"0.04": 1.0, "0.16": 1.0}}
 
 
 def test_expert_small_sweep():
