@@ -5,10 +5,9 @@
         [--filter collision-cone]
     python benchmarks/anchor_table.py --projection [--results DIR] [--experiments 79]
 
-PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), pil-trajectory, iql (the
-same DART data), iql-clean (clean demonstrations), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs
-per seed at paper scale), dagger; pil-trajectory-dart and dagger-dart on PIL control's DART-noised data
-(a diagnosis of the clean-data rows). Configurations are the lab's anchors (``navlab.lab.anchors``, what a
+PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), pil-trajectory, iql and
+dagger (the same DART data), their -clean rows (clean demonstrations: pil-trajectory-clean, iql-clean,
+dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at paper scale). Configurations are the lab's anchors (``navlab.lab.anchors``, what a
 card's ``anchor:<stream>`` parent trains), with offline chunks of 10,000 updates at paper scale (one
 held-out evaluation per chunk, patience 20, as ``paper_scale.py``) and PPO's envs raised to 4096.
 
@@ -43,20 +42,21 @@ ROOT = Path(__file__).resolve().parents[1]
 sys.path.insert(0, str(ROOT))
 
 from benchmarks.machine import machine  # noqa: E402
-from navlab.lab.anchors import ANCHOR_ACTION_NOISE  # noqa: E402
 
 #: The held-out evaluation set's forest seed (the pinned sweep's is navlab.sim.sweep.EVAL_SEED).
 HELDOUT_SEED = 20261215
 #: The paper's composite per paradigm (its anchor table); DAgger has no row there.
-PAPER = {"pil-control": 78.72, "pil-trajectory": 63.39, "pil-trajectory-dart": 63.39, "iql": 62.98,
-         "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83, "dagger": None, "dagger-dart": None}
-#: paradigm -> (the lab's anchor stream, dataset overrides). The ``-dart`` rows test a diagnosis: the
-#: trajectory and DAgger anchors on PIL control's DART-noised demonstrations instead of clean ones.
-_DART = {"action_noise": ANCHOR_ACTION_NOISE["pil-control"]}
+PAPER = {"pil-control": 78.72, "pil-trajectory": 63.39, "pil-trajectory-clean": 63.39, "iql": 62.98,
+         "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83, "dagger": None, "dagger-clean": None}
+#: paradigm -> (the lab's anchor stream, dataset overrides). The ``-clean`` rows train an anchor on clean
+#: demonstrations instead of its DART-noised ones (the anchors' data before 2026-12-24).
+_CLEAN = {"action_noise": (0.0, 0.0, 0.0)}
 PARADIGMS = {"pil-control": ("pil-control", {}), "pil-trajectory": ("pil-trajectory", {}),
-             "pil-trajectory-dart": ("pil-trajectory", _DART), "iql": ("iql", {}),
-             "iql-clean": ("iql", {"action_noise": (0.0, 0.0, 0.0)}), "ppo": ("ppo", {}),
-             "privileged-ppo": ("ppo-privileged", {}), "dagger": ("dagger", {}), "dagger-dart": ("dagger", _DART)}
+             "pil-trajectory-clean": ("pil-trajectory", _CLEAN), "iql": ("iql", {}), "iql-clean": ("iql", _CLEAN),
+             "ppo": ("ppo", {}), "privileged-ppo": ("ppo-privileged", {}), "dagger": ("dagger", {}),
+             "dagger-clean": ("dagger", _CLEAN)}
+#: the rows that are the lab's anchors as they are (what the ablation's projection counts)
+LAB_ANCHORS = {p for p, (_, changes) in PARADIGMS.items() if not changes}
 #: (paradigm, inference-time filter) -> the paper's composite of that design (its headline filter row)
 PAPER_FILTERED = {("dagger", "collision-cone"): 92.43}
 GOAL_RATIO = {"ppo": 2.0, "privileged-ppo": 2.0}  # others 1.5
@@ -407,7 +407,7 @@ def seeds_cost(r: dict) -> dict:
 
 def projection(results: Path, experiments: int, scale: str = "paper") -> dict:
     records = [json.loads(p.read_text()) for p in sorted(results.glob("anchor_*.json"))]
-    records = [r for r in records if r.get("scale") == scale]
+    records = [r for r in records if r.get("scale") == scale and r["paradigm"] in LAB_ANCHORS]
     if not records:
         raise SystemExit(f"no {scale}-scale anchor_*.json in {results}; run benchmarks/anchor_table.py PARADIGM first")
     costs = {r["paradigm"]: {**seeds_cost(r), "seeds": len(r["seeds"]), "device": r["machine"]["device"]}

@@ -46,11 +46,13 @@ _TRAINER = {
 }
 
 
-# Demonstrations of the PIL-control and IQL anchors: the executed command carries Gaussian noise
+# Demonstrations of every anchor that learns from them: the executed command carries Gaussian noise
 # (std vx 0.3 m/s, vy 0, vyaw 0.5 rad/s) while labels stay the expert's (DART). On clean expert
-# data the student copies its own command history and drifts into trees (composite 34.0 at paper
-# scale on an H100); with this noise it reaches 84.6 (benchmarks/README.md, "PIL control").
-ANCHOR_ACTION_NOISE = {"pil-control": (0.3, 0.0, 0.5), "iql": (0.3, 0.0, 0.5)}
+# data a PIL-control student copies its own command history and drifts into trees (composite 34.0 at
+# paper scale on an H100; 84.6 with this noise); PIL trajectory rose from 51.4 to 67.4 and DAgger from
+# 45.6 to 83.6 with it (3 seeds each; benchmarks/README.md, "The anchor table at paper scale").
+DART_NOISE = (0.3, 0.0, 0.5)
+ANCHOR_ACTION_NOISE = {p: DART_NOISE for p in ("pil-control", "pil-trajectory", "iql", "dagger")}
 
 
 def parse_anchor(ref: str) -> tuple[str, str]:

@@ -100,6 +100,14 @@ def test_data_noise_and_history_are_free_choices(ws):
     assert envelope(ws).passed
 
 
+@pytest.mark.parametrize("stream", ["pil-control", "pil-trajectory", "iql", "dagger", "hybrid-imitation"])
+def test_anchors_that_learn_from_demonstrations_get_dart_data_at_every_scale(stream):
+    """On clean demonstrations the imitation anchors drift into trees (PIL trajectory 51 vs 67, DAgger
+    46 vs 84 at paper scale): every anchor that generates a dataset generates the noised one."""
+    for scale in ("paper", "small", "tiny"):
+        assert anchor_config(stream, scale).dataset.action_noise == (0.3, 0.0, 0.5)
+
+
 @pytest.mark.parametrize("path", ["../escape.py", "/etc/passwd", "plugins/../../x.py", ""])
 def test_paths_outside_the_workspace_are_refused(ws, path):
     with pytest.raises(WorkspaceError):
