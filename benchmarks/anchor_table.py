@@ -1,6 +1,6 @@
 """The paper's anchor table: a paradigm's training seeds as one program, each seed on two evaluation sets.
 
-    python benchmarks/anchor_table.py PARADIGM [PARADIGM ...] [--seeds 3] [--scale paper|tiny]
+    python benchmarks/anchor_table.py PARADIGM [PARADIGM ...] [--seeds 3] [--scale paper|small|tiny]
         [--episodes 100] [--heldout-episodes 300] [--baseline] [--data DIR] [--budget-s N] [--envs N]
         [--filter collision-cone]
     python benchmarks/anchor_table.py --projection [--results DIR] [--experiments 79]
@@ -441,7 +441,7 @@ def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("paradigms", nargs="*", metavar="PARADIGM", help=", ".join(PARADIGMS))
     ap.add_argument("--seeds", type=int, default=3)
-    ap.add_argument("--scale", choices=["paper", "tiny"], default="paper")
+    ap.add_argument("--scale", choices=["paper", "small", "tiny"], default="paper")
     ap.add_argument("--episodes", type=int, default=100, help="pinned sweep, episodes per density (100 = the cards')")
     ap.add_argument("--heldout-episodes", type=int, default=300, help="held-out set, episodes per density")
     ap.add_argument("--baseline", action="store_true", help="also train seed 0 alone: the S-seed / 1-seed wall ratio")
