@@ -7,8 +7,9 @@
 
 PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), pil-trajectory, iql and
 dagger (the same DART data), their -clean rows (clean demonstrations: pil-trajectory-clean, iql-clean,
-dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at paper scale). Configurations are the lab's anchors (``navlab.lab.anchors``, what a
-card's ``anchor:<stream>`` parent trains), with offline chunks of 10,000 updates at paper scale (one
+dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at paper scale).
+Configurations are the lab's anchors (``navlab.lab.anchors``, what a card's ``anchor:<stream>`` parent
+trains), with offline chunks of 10,000 updates at paper scale (one
 held-out evaluation per chunk, patience 20, as ``paper_scale.py``) and PPO's envs raised to 4096.
 
 Per paradigm: data generation (reused from ``--data DIR`` when an earlier run kept it) -> the seeds
