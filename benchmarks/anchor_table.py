@@ -7,7 +7,9 @@
 
 PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), pil-trajectory, iql and
 dagger (the same DART data), their -clean rows (clean demonstrations: pil-trajectory-clean, iql-clean,
-dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at paper scale).
+dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at paper scale),
+pil-control-strafe-brake (the paper's design: PIL control on demonstrations regenerated with the example
+strafe-and-brake expert-layer plugin).
 Configurations are the lab's anchors (``navlab.lab.anchors``, what a card's ``anchor:<stream>`` parent
 trains), with offline chunks of 10,000 updates at paper scale (one
 held-out evaluation per chunk, patience 20, as ``paper_scale.py``) and PPO's envs raised to 4096.
@@ -47,12 +49,17 @@ from benchmarks.machine import machine  # noqa: E402
 #: The held-out evaluation set's forest seed (the pinned sweep's is navlab.sim.sweep.EVAL_SEED).
 HELDOUT_SEED = 20261215
 #: The paper's composite per paradigm (its anchor table); DAgger has no row there.
-PAPER = {"pil-control": 78.72, "pil-trajectory": 63.39, "pil-trajectory-clean": 63.39, "iql": 62.98,
+PAPER = {"pil-control": 78.72, "pil-control-strafe-brake": 90.96, "pil-trajectory": 63.39, "pil-trajectory-clean": 63.39, "iql": 62.98,
          "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83, "dagger": None, "dagger-clean": None}
 #: paradigm -> (the lab's anchor stream, dataset overrides). The ``-clean`` rows train an anchor on clean
 #: demonstrations instead of its DART-noised ones (the anchors' data before 2026-12-24).
 _CLEAN = {"action_noise": (0.0, 0.0, 0.0)}
-PARADIGMS = {"pil-control": ("pil-control", {}), "pil-trajectory": ("pil-trajectory", {}),
+#: The paper's headline design: the strafe-and-brake layer on the expert, demonstrations regenerated. The
+#: layer is the lab's example plugin (navlab/lab/examples/plugins/strafe_brake.py), loaded as a card's is.
+_STRAFE_BRAKE = {"expert_layers": [{"name": "strafe-brake", "params": {"within": 1.0}}]}
+EXAMPLE_PLUGINS = ROOT / "navlab" / "lab" / "examples" / "plugins"
+PARADIGMS = {"pil-control": ("pil-control", {}), "pil-control-strafe-brake": ("pil-control", _STRAFE_BRAKE),
+             "pil-trajectory": ("pil-trajectory", {}),
              "pil-trajectory-clean": ("pil-trajectory", _CLEAN), "iql": ("iql", {}), "iql-clean": ("iql", _CLEAN),
              "ppo": ("ppo", {}), "privileged-ppo": ("ppo-privileged", {}), "dagger": ("dagger", {}),
              "dagger-clean": ("dagger", _CLEAN)}
@@ -107,9 +114,28 @@ def experiment(paradigm: str, scale: str, envs: int | None = None, steps: int | 
 
 def data_name(exp) -> str:
     """A dataset's folder name under ``--data`` (the generation options; paper_scale.py's naming)."""
+    from navlab.lab.trainers import plugin_refs
+
     ds = exp.dataset
     noise = tuple(float(x) for x in ds.action_noise)
-    return f"{exp.body}_n{ds.transitions}_maf{ds.maf}_noise{'-'.join(map(str, noise))}"
+    layers = "".join(f"_{n}" + "".join(f"-{k}{v}" for k, v in sorted(p.items())) for n, p in plugin_refs(ds.expert_layers))
+    return f"{exp.body}_n{ds.transitions}_maf{ds.maf}_noise{'-'.join(map(str, noise))}{layers}"
+
+
+def load_expert_layers(refs: list[tuple[str, dict]]) -> None:
+    """Load the example plugin of each expert layer (``strafe-brake`` -> ``strafe_brake.py``) the way a
+    generate-data job loads a card's plugins (``components.load_file``, then ``trainers.install_plugins``),
+    outside the lab's jail: the files are the project's own examples, not agent-written code."""
+    from navlab.lab import components
+    from navlab.lab.trainers import install_plugins
+
+    for name, _ in refs:
+        path = EXAMPLE_PLUGINS / f"{name.replace('-', '_')}.py"
+        if not path.exists():
+            raise SystemExit(f"expert layer {name!r}: no example plugin {path.relative_to(ROOT)}")
+        components.load_file(path, f"nodrift_plugins.examples.{path.stem}", f"example {path.name}",
+                              f"example plugin {path.name}")
+    install_plugins()
 
 
 _DATA: dict[str, dict] = {}  # datasets loaded in this process, by name (paradigms of one run share them)
@@ -117,23 +143,28 @@ _DATA: dict[str, dict] = {}  # datasets loaded in this process, by name (paradig
 
 def expert_data(exp, data_dir: str | None, tmp: str, gen_batch: int, record: dict) -> dict:
     """The paradigm's demonstrations: loaded, reused from ``data_dir`` or generated; cost in ``record``."""
+    from navlab.lab.trainers import plugin_refs
     from navlab.sim.config import default_config, default_expert_config
     from navlab.sim.datasets import generate_expert_dataset, load_dataset, load_manifest
 
     name = data_name(exp)
     where = Path(data_dir or tmp) / name
     ds = exp.dataset
+    layers = plugin_refs(ds.expert_layers)
     record["dataset"] = {"name": name, "transitions": ds.transitions, "maf": ds.maf,
-                         "action_noise": list(ds.action_noise), "seed": ds.seed}
+                         "action_noise": list(ds.action_noise), "seed": ds.seed,
+                         "expert_layers": [{"name": n, "params": p} for n, p in layers]}
     t = time.perf_counter()
     if (where / "manifest.json").exists():
         manifest = load_manifest(where)
         record["datagen_s"], record["datagen_reused"] = 0.0, True
     else:
+        if layers:
+            load_expert_layers(layers)
         manifest = generate_expert_dataset(
             ds.transitions, where, batch=gen_batch, chunk_size=1_000_000, seed=ds.seed,
             expert_config=default_expert_config().replace(maf=ds.maf), action_noise=tuple(ds.action_noise),
-            env_config=default_config().replace(body=exp.body))
+            env_config=default_config().replace(body=exp.body), expert_layers=layers)
         record["datagen_s"], record["datagen_reused"] = time.perf_counter() - t, False
     # what generating it cost when it was made (the projection counts it even when reused)
     record["datagen_measured_s"] = manifest.get("wall_s") or record["datagen_s"]

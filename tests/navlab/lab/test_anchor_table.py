@@ -1,6 +1,7 @@
 """The anchor-table driver (benchmarks/anchor_table.py) end to end at tiny scale on the CPU: an offline
-paradigm (PIL control: datagen, the seeds in one program, both evaluation sets, the one-seed baseline)
-and an online one (PPO, stopped by its budget), then the ablation projection from their records."""
+paradigm (PIL control: datagen, the seeds in one program, both evaluation sets, the one-seed baseline),
+the strafe-and-brake design (its plugin's regenerated data) and an online one (PPO, stopped by its
+budget), then the ablation projection from their records."""
 
 import json
 import sys
@@ -11,6 +12,7 @@ import pytest
 sys.path.insert(0, str(Path(__file__).resolve().parents[3]))
 
 from benchmarks import anchor_table  # noqa: E402
+from navlab.sim.datasets import load_dataset  # noqa: E402
 
 SMOKE = ["--scale", "tiny", "--seeds", "2", "--episodes", "2", "--heldout-episodes", "3"]
 
@@ -51,6 +53,16 @@ def test_driver_offline_and_online_then_projection(tmp_path, capsys):
     # the baseline trained seed 0 alone and stopped where seed 0 of the program did
     assert bc["baseline"]["same_as_seed0"] and bc["baseline"]["wall_ratio"] > 0
 
+    # the paper's strafe-and-brake design: the example plugin loaded as a card's, the demonstrations
+    # regenerated through it (lateral-velocity labels where the plain expert's are all zero)
+    assert anchor_table.main(["pil-control-strafe-brake", *args, "--transitions", "2000", "--steps", "200"]) == 0
+    sb = json.loads((out / "anchor_pil-control-strafe-brake_tiny_cpu.json").read_text())
+    _check(sb, "pil-control-strafe-brake")
+    assert sb["dataset"]["expert_layers"] == [{"name": "strafe-brake", "params": {"within": 1.0}}]
+    assert not sb["datagen_reused"] and sb["dataset"]["name"] != bc["dataset"]["name"]
+    vy = {r["dataset"]["name"]: load_dataset(data / r["dataset"]["name"])["action"][:, 1] for r in (bc, sb)}
+    assert not vy[bc["dataset"]["name"]].any() and vy[sb["dataset"]["name"]].any()
+
     # PPO: 8 envs × 25 steps per iteration; a zero budget cancels both seeds after their first chunk
     assert anchor_table.main(["ppo", *args, "--envs", "8", "--steps", "4000", "--budget-s", "0"]) == 0
     ppo = json.loads((out / "anchor_ppo_tiny_cpu.json").read_text())
@@ -61,7 +73,7 @@ def test_driver_offline_and_online_then_projection(tmp_path, capsys):
     assert "| ppo | 2 |" in table and "stopped by --budget-s" in table
 
     proj = anchor_table.projection(out, 79, scale="tiny")
-    assert set(proj["per_paradigm"]) == {"pil-control", "ppo"}
+    assert set(proj["per_paradigm"]) == {"pil-control", "ppo"}  # a design row is no experiment of the ablation
     # PPO's training is extrapolated from the chunk it ran to its planned steps
     assert proj["per_paradigm"]["ppo"]["train"] == pytest.approx(2 * ppo["timing"]["train_s"])
     assert proj["even_mix_gpu_hours"] > 0
