@@ -1,6 +1,6 @@
 """The PPO update alone, ours against Brax's, on one rollout of the same size (issue 17, item 5a's gap).
 
-    python benchmarks/peers/ppo_update.py [--scale small|paper] [--repeats 40] [--arms ours,brax] [--tag NAME]
+    python benchmarks/peers/ppo_update.py [--scale small|paper] [--repeats 40 (0: FLOPs only)] [--arms ours,brax] [--tag NAME]
 
 brax_ppo.py times whole iterations (rollout + update); this times the update only, each arm jitted on
 its own: ours is ``ppo.make_learner(cfg).update`` (GAE once, then 8 epochs × 4 minibatches over the
@@ -30,7 +30,10 @@ import jax  # noqa: E402
 import jax.numpy as jnp  # noqa: E402
 
 
-def median_ms(fn, *args, repeats: int) -> float:
+def median_ms(fn, *args, repeats: int) -> float | None:
+    """Median wall of ``repeats`` warm calls (None with ``repeats`` 0: FLOPs only)."""
+    if not repeats:
+        return None
     jax.block_until_ready(fn(*args))  # compile
     times = []
     for _ in range(repeats):
@@ -38,6 +41,14 @@ def median_ms(fn, *args, repeats: int) -> float:
         jax.block_until_ready(fn(*args))
         times.append(time.perf_counter() - t)
     return 1e3 * sorted(times)[len(times) // 2]
+
+
+def update_flops(fn, *args) -> dict:
+    """The update's FLOPs counted from its jaxpr (train_flops.py's counter: scan bodies × their length)."""
+    from benchmarks.train_flops import jaxpr_flops
+
+    f = jaxpr_flops(jax.make_jaxpr(fn)(*args).jaxpr)
+    return {"update_matmul_gflop": f["matmul"] / 1e9, "update_other_gflop": f["other"] / 1e9}
 
 
 def ours(cfg, key, repeats: int) -> dict:
@@ -54,7 +65,9 @@ def ours(cfg, key, repeats: int) -> dict:
     state = learner.init(key)
     n, epochs = T * B, cfg.update_epochs
     shuffle = jax.jit(lambda key: jax.vmap(lambda kk: jax.random.permutation(kk, n))(jax.random.split(key, epochs)))
-    return {"update_ms": median_ms(jax.jit(learner.update), state, rollout, jnp.zeros((B,)), key, repeats=repeats),
+    args = (state, rollout, jnp.zeros((B,)), key)
+    return {"update_ms": median_ms(jax.jit(learner.update), *args, repeats=repeats),
+            **update_flops(learner.update, *args),
             "shuffle_ms": median_ms(shuffle, key, repeats=repeats), "shuffled_rows": n}
 
 
@@ -106,16 +119,17 @@ def brax(cfg, key, repeats: int) -> dict:
     leaves = len(jax.tree_util.tree_leaves(data))
     shuffle = jax.jit(lambda key: jax.vmap(lambda kk: jax.tree_util.tree_map(functools.partial(segments, kk), data))(
         jax.random.split(key, epochs)))
-    return {"update_ms": median_ms(update, optimizer.init(params), params, key, repeats=repeats),
+    args = (optimizer.init(params), params, key)
+    return {"update_ms": median_ms(update, *args, repeats=repeats), **update_flops(update, *args),
             "shuffle_ms": median_ms(shuffle, key, repeats=repeats), "shuffled_rows": B, "shuffled_leaves": leaves}
 
 
 def main(argv=None) -> int:
     ap = peer_parser(__doc__, SCALES)
-    ap.add_argument("--repeats", type=int, default=40)
+    ap.add_argument("--repeats", type=int, default=40, help="warm calls timed (0: count FLOPs only, no timing)")
     args, arms = parse_arms(ap, argv)
-    if args.repeats < 3:
-        ap.error("--repeats must be ≥ 3 (the median of warm calls)")
+    if 0 < args.repeats < 3 or args.repeats < 0:
+        ap.error("--repeats must be ≥ 3 (the median of warm calls), or 0 to count FLOPs only")
     scale = SCALES[args.scale]
     cfg = shared_config(args.envs or scale["envs"], args.steps or scale["steps"], scale["hidden"])
     key = jax.random.PRNGKey(0)
@@ -129,11 +143,18 @@ def main(argv=None) -> int:
     a = record["arms"]
     print(f"\n{cfg.num_envs} envs × {cfg.unroll_length} steps, hidden {cfg.policy.hidden}, "
           f"{cfg.update_epochs} epochs × {cfg.num_minibatches} minibatches, median of {args.repeats}")
-    print("| arm | update ms | its per-epoch shuffles alone, ms (all epochs) | rows shuffled per epoch |")
-    print("|---|---|---|---|")
+    print("| arm | update ms | its per-epoch shuffles alone, ms (all epochs) | rows shuffled per epoch | "
+          "update GFLOP (matmul + other) |")
+    print("|---|---|---|---|---|")
+    ms = lambda v: "—" if v is None else f"{v:.2f}"  # noqa: E731
     for arm, r in a.items():
-        print(f"| {arm} | {r['update_ms']:.2f} | {r['shuffle_ms']:.2f} | {r['shuffled_rows']} |")
+        print(f"| {arm} | {ms(r['update_ms'])} | {ms(r['shuffle_ms'])} | {r['shuffled_rows']} | "
+              f"{r['update_matmul_gflop']:.1f} + {r['update_other_gflop']:.1f} |")
     if len(a) == 2:
+        record["flop_ratio_brax_over_ours"] = ((a["brax"]["update_matmul_gflop"] + a["brax"]["update_other_gflop"])
+                                               / (a["ours"]["update_matmul_gflop"] + a["ours"]["update_other_gflop"]))
+        print(f"brax / ours update FLOPs {record['flop_ratio_brax_over_ours']:.2f}×")
+    if len(a) == 2 and args.repeats:
         record["update_ratio_ours_over_brax"] = a["ours"]["update_ms"] / a["brax"]["update_ms"]
         print(f"ours / brax update time {record['update_ratio_ours_over_brax']:.2f}×")
     write_result(record, args.out, "peers_ppo_update", args.scale, args.tag)
