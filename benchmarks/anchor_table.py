@@ -2,7 +2,7 @@
 
     python benchmarks/anchor_table.py PARADIGM [PARADIGM ...] [--seeds 3] [--scale paper|small|tiny]
         [--episodes 100] [--heldout-episodes 300] [--baseline] [--data DIR] [--budget-s N] [--envs N]
-        [--filter collision-cone]
+        [--filter collision-cone] [--body kinematic|go1]
     python benchmarks/anchor_table.py --projection [--results DIR] [--experiments 79]
 
 PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), pil-trajectory, iql and
@@ -25,7 +25,8 @@ ratio (goal ≤ 1.5× BC / IQL / trajectory, ≤ 2× PPO). ``--filter NAME`` als
 trained seed, frozen, under a built-in inference-time filter (the paper's collision cone on the DAgger
 student). ``--budget-s N`` stops a training program after
 N seconds (every seed still running is cancelled; the record says so and how far it got), so a run
-fits one device call. Writes ``results/anchor_<paradigm>[_<scale>]_<platform>.json`` per paradigm.
+fits one device call. ``--body go1`` runs it all on the MJX Go1 under its frozen locomotion policy
+(datagen, PPO's env, both evaluation sets). Writes ``results/anchor_<paradigm>[_go1][_<scale>]_<platform>.json``.
 
 ``--projection`` reads those records and prints the projected cost of the paper's ablation
 (``--experiments`` 79 × 3 seeds at paper scale) from the measured per-paradigm costs.
@@ -86,9 +87,10 @@ def _stats():
 
 
 def experiment(paradigm: str, scale: str, envs: int | None = None, steps: int | None = None,
-               transitions: int | None = None):
+               transitions: int | None = None, body: str = "kinematic"):
     """The lab's anchor ExperimentConfig of ``paradigm`` at ``scale``, with this benchmark's changes
-    (``steps``: updates, or env steps for PPO; ``transitions``: the demonstrations' size)."""
+    (``steps``: updates, or env steps for PPO; ``transitions``: the demonstrations' size; ``body``: the
+    robot that drives, trains and is evaluated)."""
     from navlab.lab.anchors import anchor_config
     from navlab.lab.workspace import ONLINE
 
@@ -108,7 +110,7 @@ def experiment(paradigm: str, scale: str, envs: int | None = None, steps: int | 
             trainer["warmup_steps"] = min(trainer.get("warmup_steps", steps // 10), steps // 10)
     if transitions:
         dataset_changes = {**dataset_changes, "transitions": transitions}
-    return exp.model_copy(update={"trainer": trainer,
+    return exp.model_copy(update={"trainer": trainer, "body": body,
                                   "dataset": exp.dataset.model_copy(update=dataset_changes)})
 
 
@@ -310,10 +312,10 @@ def run_paradigm(paradigm: str, args, tmp: str, save=lambda record: None) -> dic
     from navlab.lab.trainers import make_policy, trainer_config
     from navlab.lab.workspace import ONLINE, WITH_DATASET
 
-    exp = experiment(paradigm, args.scale, args.envs, args.steps, args.transitions)
+    exp = experiment(paradigm, args.scale, args.envs, args.steps, args.transitions, args.body)
     cfg = trainer_config(exp)
     seeds = list(range(args.seeds))
-    record = {"paradigm": paradigm, "stream": exp.stream, "scale": args.scale, "seeds": seeds,
+    record = {"paradigm": paradigm, "body": exp.body, "stream": exp.stream, "scale": args.scale, "seeds": seeds,
               "trainer": dict(exp.trainer), "paper": PAPER[paradigm], "budget_s": args.budget_s}
     data = None
     if exp.paradigm in WITH_DATASET:
@@ -391,6 +393,12 @@ def _succ(s: dict) -> str:
     return " ".join(f"{v:.2f}".lstrip("0") or "0" for v in s["success"].values())
 
 
+def row_name(r: dict) -> str:
+    """A record's row: its paradigm, and the body where it is not the kinematic one."""
+    body = r.get("body", "kinematic")
+    return r["paradigm"] + ("" if body == "kinematic" else f" ({body})")
+
+
 def print_table(records: list[dict]) -> None:
     print("\n| paradigm | seeds | composite (pinned) | bootstrap CI | held-out | held-out CI | paper | success "
           ".01 .02 .04 .08 .12 .16 | datagen / compile / train / eval s | S/1 wall |")
@@ -401,14 +409,14 @@ def print_table(records: list[dict]) -> None:
         ratio = f"{b['wall_ratio']:.2f}× (goal ≤ {b.get('goal_ratio', 1.5)}×)" if b else "—"
         compile_s = f"{tm['compile_s']:.0f}" if tm.get("compile_s") is not None else "—"
         paper = f"{r['paper']:.2f}" if r["paper"] is not None else "—"
-        print(f"| {r['paradigm']} | {len(r['seeds'])} | {_ms(p)} | {_ci(p['bootstrap_ci'])} | {_ms(h)} | "
+        print(f"| {row_name(r)} | {len(r['seeds'])} | {_ms(p)} | {_ci(p['bootstrap_ci'])} | {_ms(h)} | "
               f"{_ci(h['bootstrap_ci'])} | {paper} | {_succ(p)} | {r['datagen_measured_s']:.0f} / {compile_s} / "
               f"{tm['train_s']:.0f} / {r['evaluate_s']:.0f} | {ratio} |")
         f = r.get("filtered")
         if f:
             fp, fh = f["pinned"], f["heldout"]
             fpaper = f"{f['paper']:.2f}" if f["paper"] is not None else "—"
-            print(f"| {r['paradigm']} + {f['filter']} (frozen) | {len(r['seeds'])} | {_ms(fp)} | "
+            print(f"| {row_name(r)} + {f['filter']} (frozen) | {len(r['seeds'])} | {_ms(fp)} | "
                   f"{_ci(fp['bootstrap_ci'])} | {_ms(fh)} | {_ci(fh['bootstrap_ci'])} | {fpaper} | {_succ(fp)} | "
                   f"— / — / — / {f['evaluate_s']:.0f} | — |")
         if tm.get("budget_stopped"):
@@ -418,8 +426,9 @@ def print_table(records: list[dict]) -> None:
             print(f"  ({r['paradigm']}: the pinned and held-out intervals do not overlap)")
 
 
-def result_path(out: Path, paradigm: str, scale: str, platform: str) -> Path:
-    return out / f"anchor_{paradigm}{'' if scale == 'paper' else '_' + scale}_{platform}.json"
+def result_path(out: Path, paradigm: str, scale: str, platform: str, body: str = "kinematic") -> Path:
+    parts = [paradigm] + ([body] if body != "kinematic" else []) + ([scale] if scale != "paper" else [])
+    return out / f"anchor_{'_'.join(parts)}_{platform}.json"
 
 
 # --------------------------------------------------------------------------- projection
@@ -439,7 +448,8 @@ def seeds_cost(r: dict) -> dict:
 
 def projection(results: Path, experiments: int, scale: str = "paper") -> dict:
     records = [json.loads(p.read_text()) for p in sorted(results.glob("anchor_*.json"))]
-    records = [r for r in records if r.get("scale") == scale and r["paradigm"] in LAB_ANCHORS]
+    records = [r for r in records if r.get("scale") == scale and r["paradigm"] in LAB_ANCHORS
+               and r.get("body", "kinematic") == "kinematic"]
     if not records:
         raise SystemExit(f"no {scale}-scale anchor_*.json in {results}; run benchmarks/anchor_table.py PARADIGM first")
     costs = {r["paradigm"]: {**seeds_cost(r), "seeds": len(r["seeds"]), "device": r["machine"]["device"]}
@@ -479,6 +489,8 @@ def main(argv=None) -> int:
     ap.add_argument("--baseline", action="store_true", help="also train seed 0 alone: the S-seed / 1-seed wall ratio")
     ap.add_argument("--budget-s", type=float, default=None, help="stop each training program after this many seconds")
     ap.add_argument("--baseline-budget-s", type=float, default=None, help="the baseline's budget (default --budget-s)")
+    ap.add_argument("--body", choices=["kinematic", "go1"], default="kinematic",
+                    help="the robot: go1 drives the MJX Go1 under its frozen locomotion policy")
     ap.add_argument("--envs", type=int, default=None, help="PPO envs per seed (paper scale: 4096)")
     ap.add_argument("--steps", type=int, default=None, help="training steps (updates; PPO: env steps), for smoke runs")
     ap.add_argument("--transitions", type=int, default=None, help="demonstrations to generate, for smoke runs")
@@ -511,7 +523,7 @@ def main(argv=None) -> int:
     with tempfile.TemporaryDirectory() as tmp:
         for paradigm in args.paradigms:
             def save(record, paradigm=paradigm):
-                path = result_path(out, paradigm, args.scale, record["machine"]["platform"])
+                path = result_path(out, paradigm, args.scale, record["machine"]["platform"], args.body)
                 path.write_text(json.dumps(record, indent=1, default=str))
                 print(f"[{paradigm}] wrote {path}", flush=True)
 

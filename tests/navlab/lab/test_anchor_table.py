@@ -85,3 +85,14 @@ def test_unknown_filter_is_refused_with_the_built_in_names(capsys):
     assert exc.value.code == 2
     err = capsys.readouterr().err
     assert "--filter 'cone'" in err and "collision-cone" in err
+
+
+def test_a_go1_row_is_its_own_file_and_no_experiment_of_the_projection(tmp_path):
+    exp = anchor_table.experiment("ppo", "tiny", body="go1")
+    assert exp.body == "go1" and anchor_table.experiment("ppo", "tiny").body == "kinematic"
+    assert anchor_table.result_path(tmp_path, "ppo", "paper", "gpu", "go1").name == "anchor_ppo_go1_gpu.json"
+    assert anchor_table.result_path(tmp_path, "ppo", "tiny", "cpu").name == "anchor_ppo_tiny_cpu.json"
+    # the projection prices the ablation on the kinematic body: a go1 record alone leaves nothing to price
+    (tmp_path / "anchor_ppo_go1_tiny_cpu.json").write_text(json.dumps({"paradigm": "ppo", "body": "go1", "scale": "tiny"}))
+    with pytest.raises(SystemExit, match="no tiny-scale anchor"):
+        anchor_table.projection(tmp_path, 79, scale="tiny")
