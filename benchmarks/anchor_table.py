@@ -420,10 +420,10 @@ def print_table(records: list[dict]) -> None:
                   f"{_ci(fp['bootstrap_ci'])} | {_ms(fh)} | {_ci(fh['bootstrap_ci'])} | {fpaper} | {_succ(fp)} | "
                   f"— / — / — / {f['evaluate_s']:.0f} | — |")
         if tm.get("budget_stopped"):
-            print(f"  ({r['paradigm']}: training stopped by --budget-s {r['budget_s']} after "
+            print(f"  ({row_name(r)}: training stopped by --budget-s {r['budget_s']} after "
                   f"{[x['steps'] for x in r['runs']]} steps per seed)")
         if r.get("sets_agree") is False:
-            print(f"  ({r['paradigm']}: the pinned and held-out intervals do not overlap)")
+            print(f"  ({row_name(r)}: the pinned and held-out intervals do not overlap)")
 
 
 def result_path(out: Path, paradigm: str, scale: str, platform: str, body: str = "kinematic") -> Path:
