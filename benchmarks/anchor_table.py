@@ -11,8 +11,8 @@ dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at
 pil-control-strafe-brake (the paper's design: PIL control on demonstrations regenerated with the example
 strafe-and-brake expert-layer plugin).
 Configurations are the lab's anchors (``navlab.lab.anchors``, what a card's ``anchor:<stream>`` parent
-trains), with offline chunks of 10,000 updates at paper scale (one
-held-out evaluation per chunk, patience 20, as ``paper_scale.py``) and PPO's envs raised to 4096.
+trains), with offline chunks of 10,000 updates at paper scale (one held-out evaluation per chunk,
+patience 20, as ``paper_scale.py``) and PPO's envs raised to 4096.
 
 Per paradigm: data generation (reused from ``--data DIR`` when an earlier run kept it) -> the seeds
 0 … S−1 trained as ONE program (``navlab.sim.train.seeds.fit_seeds``; DAgger's seeds run one after
@@ -50,8 +50,9 @@ from benchmarks.machine import machine  # noqa: E402
 #: The held-out evaluation set's forest seed (the pinned sweep's is navlab.sim.sweep.EVAL_SEED).
 HELDOUT_SEED = 20261215
 #: The paper's composite per paradigm (its anchor table); DAgger has no row there.
-PAPER = {"pil-control": 78.72, "pil-control-strafe-brake": 90.96, "pil-trajectory": 63.39, "pil-trajectory-clean": 63.39, "iql": 62.98,
-         "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83, "dagger": None, "dagger-clean": None}
+PAPER = {"pil-control": 78.72, "pil-control-strafe-brake": 90.96, "pil-trajectory": 63.39,
+         "pil-trajectory-clean": 63.39, "iql": 62.98, "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83,
+         "dagger": None, "dagger-clean": None}
 #: paradigm -> (the lab's anchor stream, dataset overrides). The ``-clean`` rows train an anchor on clean
 #: demonstrations instead of its DART-noised ones (the anchors' data before 2026-12-24).
 _CLEAN = {"action_noise": (0.0, 0.0, 0.0)}
@@ -120,7 +121,8 @@ def data_name(exp) -> str:
 
     ds = exp.dataset
     noise = tuple(float(x) for x in ds.action_noise)
-    layers = "".join(f"_{n}" + "".join(f"-{k}{v}" for k, v in sorted(p.items())) for n, p in plugin_refs(ds.expert_layers))
+    layers = "".join(f"_{n}" + "".join(f"-{k}{v}" for k, v in sorted(p.items()))
+                     for n, p in plugin_refs(ds.expert_layers))
     return f"{exp.body}_n{ds.transitions}_maf{ds.maf}_noise{'-'.join(map(str, noise))}{layers}"
 
 
