@@ -5,7 +5,9 @@
 Each row runs the same child with and without the bubblewrap jail of `navlab.lab.sandbox` (same
 limits, same lab hidden) `--repeat` times; the overhead is the difference of the medians. The job
 row runs a one-plugin job through a real worker, jailed, and unjailed with the operator's switch
-(NODRIFT_BWRAP pointed at a missing binary, NODRIFT_ALLOW_UNJAILED=1). Prints a table, writes JSON.
+(NODRIFT_BWRAP pointed at a missing binary, NODRIFT_ALLOW_UNJAILED=1). A jailed child starts through
+`navlab.lab.launcher` (its limits); the first row is that launcher's own cost against a plain start.
+Prints a table, writes JSON.
 """
 
 from __future__ import annotations
@@ -51,16 +53,17 @@ def timed(fn, repeat: int) -> list[float]:
 
 
 def child(argv: list[str], jailed: bool, lab: Path, readable: list[Path]) -> None:
-    from navlab.lab import sandbox
+    from navlab.lab import launcher, sandbox
     from navlab.lab.processes import child_env
 
     with tempfile.TemporaryDirectory(prefix="nodrift-bench-") as tmp:
-        pre = None
         if jailed:
             sandbox.give_to_jail(Path(tmp))
             argv = sandbox.command(argv, writable=Path(tmp), readable=readable, hide=[lab])
-            pre = sandbox.preexec(sandbox.check_limits())
-        done = subprocess.run(argv, cwd=tmp, env=child_env(), capture_output=True, preexec_fn=pre)
+            done = launcher.run(argv, limits=sandbox.rlimits(sandbox.check_limits()), cwd=tmp, env=child_env(),
+                                capture_output=True)
+        else:
+            done = subprocess.run(argv, cwd=tmp, env=child_env(), capture_output=True)
         assert done.returncode == 0, done.stderr
 
 
@@ -83,7 +86,7 @@ def job(lab: Path, workspace: Path, jailed: bool) -> None:
 
 
 def main() -> int:
-    from navlab.lab import sandbox
+    from navlab.lab import launcher, sandbox
     from navlab.lab.jobs.handlers import register_kind
 
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
@@ -102,6 +105,9 @@ def main() -> int:
         plugin = workspace / "plugins" / "noop.py"
         plugin.write_text(PLUGIN)
         cases = {
+            # the launcher alone (limits and parent-death signal, no jail) against a plain start
+            "launcher, no jail": lambda launched: (launcher.run if launched else subprocess.run)(
+                [sys.executable, "-c", "pass"], check=True),
             "python -c pass": lambda jailed: child([sys.executable, "-c", "pass"], jailed, lab, []),
             "plugin import check": lambda jailed: child([sys.executable, "-c", CHECK, str(plugin)], jailed, lab,
                                                         [workspace]),

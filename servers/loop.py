@@ -58,7 +58,8 @@ from typing import Any
 from mcp import Client, StdioServerParameters
 
 from navlab.lab import streams
-from navlab.lab.processes import child_env, die_with_parent, stop_all
+from navlab.lab import launcher
+from navlab.lab.processes import child_env, stop_all
 from servers import loop_text
 from servers.agents import batch_tasks as tasks
 from servers.errors import ServersError
@@ -253,9 +254,9 @@ class Loop:
         async with AsyncExitStack() as stack:
             # The worker (and so its job) dies with the loop: stopped on the way out (SIGTERM and Ctrl-C
             # unwind this stack), killed by the kernel if the loop itself is killed.
-            worker = subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(self.cfg.lab)],
-                                      cwd=self.cfg.lab, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
-                                      stderr=open(self.cfg.lab / "worker.log", "ab"), preexec_fn=die_with_parent)
+            worker = launcher.popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(self.cfg.lab)],
+                                    cwd=self.cfg.lab, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
+                                    stderr=open(self.cfg.lab / "worker.log", "ab"))
             stack.callback(stop_all, [worker])
             stack.enter_context(stop_on_signals(lambda: (stop_all([worker]), os._exit(130))))
             agents = {role: Agent(role, self.cfg, stack, self.record) for role in self.manifest.roles}

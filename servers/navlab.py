@@ -32,7 +32,8 @@ from navlab.lab.envelope import EnvelopeReport
 from navlab.sim.errors import NavlabError
 from navlab.lab.jobs import Job, slurm
 from navlab.lab.jobs.queue import Artefact, Progress, start_reaper
-from navlab.lab.processes import child_env, die_with_parent, stop_all
+from navlab.lab import launcher
+from navlab.lab.processes import child_env, stop_all
 from navlab.lab.service import Launched, NavLab
 from navlab.lab.review import ApprovalStatus, Review
 from navlab.lab.toolkit import ToolkitEntry
@@ -99,10 +100,10 @@ def start_workers(lab_root, count: int, devices: list[str], backend: str = "loca
     procs = []
     for i in range(1 if backend == "slurm" else count):
         device = ["--device", devices[i % len(devices)]] if devices and backend == "local" else []
-        procs.append(subprocess.Popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(lab_root), *device,
-                                       "--backend", backend],
-                                      cwd=lab_root, env=child_env(), stdin=subprocess.DEVNULL, stdout=sys.stderr,
-                                      stderr=sys.stderr, preexec_fn=die_with_parent))
+        procs.append(launcher.popen([sys.executable, "-m", "navlab.lab.jobs.worker", str(lab_root), *device,
+                                     "--backend", backend],
+                                    cwd=lab_root, env=child_env(), stdin=subprocess.DEVNULL, stdout=sys.stderr,
+                                    stderr=sys.stderr))
 
     atexit.register(stop_all, procs)
     return procs

@@ -135,16 +135,13 @@ def export_in_child(folder: Path, exp, *, workspace: str | None, checkpoint: str
         (folder / name).unlink(missing_ok=True)
     (folder / REQUEST).write_text(json.dumps({"config": exp.model_dump(mode="json"), "workspace": workspace,
                                               "checkpoint": checkpoint, "label": label}))
-    from navlab.lab.processes import child_env, die_with_parent
+    from navlab.lab import launcher
+    from navlab.lab.processes import child_env
 
-    # In the jail (as nobody) the interpreter's real path may sit in a folder we cannot traverse (a venv
-    # made from a Python under /root): exec this very binary through /proc/self/exe, argv[0] kept so the
-    # child finds the same venv. Its own session, killed as a group afterwards: nothing the plugins start
-    # outlives the export.
-    own = "/proc/self/exe" if not os.access(sys.executable, os.X_OK) and os.path.exists("/proc/self/exe") else None
-    child = subprocess.Popen([sys.executable, "-m", "navlab.lab.policy_export", str(folder)], executable=own,
-                             cwd=folder, env=child_env(), start_new_session=True, preexec_fn=die_with_parent,
-                             stdout=subprocess.PIPE, stderr=subprocess.STDOUT, text=True)
+    # Its own session, killed as a group afterwards: nothing the plugins start outlives the export.
+    child = launcher.popen([sys.executable, "-m", "navlab.lab.policy_export", str(folder)], cwd=folder,
+                           env=child_env(), start_new_session=True, stdout=subprocess.PIPE,
+                           stderr=subprocess.STDOUT, text=True)
     try:
         log, _ = child.communicate(timeout=timeout_s)
     except subprocess.TimeoutExpired:

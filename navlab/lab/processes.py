@@ -2,21 +2,20 @@
 
 A child imports nodrift from the source tree whatever its working directory, and runs in a folder
 of the lab (its run directory, a throwaway folder), never in the repository: libraries such as
-MuJoCo write files (MUJOCO_LOG.TXT) into the working directory.
+MuJoCo write files (MUJOCO_LOG.TXT) into the working directory. A child that must die with its parent
+or run under limits starts through `navlab.lab.launcher`.
 """
 
 from __future__ import annotations
 
-import ctypes
 import os
-import signal
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-from navlab.lab import sandbox
+from navlab.lab import launcher, sandbox
 
 PROJECT_ROOT = sandbox.PROJECT_ROOT
 
@@ -25,14 +24,6 @@ def child_env(**extra: str) -> dict[str, str]:
     """This process's environment with the source tree first on PYTHONPATH, plus `extra`."""
     path = os.pathsep.join(p for p in (str(PROJECT_ROOT), os.environ.get("PYTHONPATH", "")) if p)
     return {**os.environ, "PYTHONPATH": path, **extra}
-
-
-def die_with_parent() -> None:
-    """preexec_fn: on Linux the child gets SIGKILL when its parent dies, so no orphan keeps a GPU."""
-    try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-    except OSError:
-        pass
 
 
 def stop_all(procs: list[subprocess.Popen], grace_s: float = 10.0) -> None:
@@ -63,9 +54,8 @@ def run_python_check(code: str, *args: str, lab: Path, readable: list[Path],
             sandbox.give_to_jail(Path(tmp))
             argv = sandbox.command(argv, writable=Path(tmp), readable=readable, hide=[lab])
         try:
-            done = subprocess.run(argv, capture_output=True, text=True, timeout=timeout_s, cwd=tmp, env=child_env(),
-                                  stdin=subprocess.DEVNULL,
-                                  preexec_fn=sandbox.preexec(limits) if jailed else die_with_parent)
+            done = launcher.run(argv, limits=sandbox.rlimits(limits) if jailed else None, capture_output=True,
+                                text=True, timeout=timeout_s, cwd=tmp, env=child_env(), stdin=subprocess.DEVNULL)
         except subprocess.TimeoutExpired:
             return f"did not finish importing within {timeout_s:g} s (the sandbox killed it)"
     killed = sandbox.ended_why(done.returncode, limits)

@@ -4,8 +4,9 @@ Inside: no network (and its own pid/ipc/uts namespaces), the whole filesystem re
 /tmp of bounded size, the user's home and the lab hidden behind empty tmpfs with only what the
 process needs bound back read-only (the interpreter and nodrift's source where they live there), and
 ONE writable folder (the job's run directory). Limits on CPU time, address space, processes and the
-size of any one file written are set before bwrap starts and are inherited. Where the worker runs as root the jailed process
-drops to `nobody` (root ignores RLIMIT_NPROC, so a fork bomb would not be bounded otherwise).
+size of any one file written are set before bwrap starts (by `navlab.lab.launcher`) and are inherited.
+Where the worker runs as root the jailed process drops to `nobody` (root ignores RLIMIT_NPROC, so a fork
+bomb would not be bounded otherwise).
 
 Where the jail cannot be built (bwrap missing, user namespaces forbidden) nothing that imports
 workspace code runs, unless the operator sets NODRIFT_ALLOW_UNJAILED=1 (recorded on the job).
@@ -13,16 +14,15 @@ workspace code runs, unless the operator sets NODRIFT_ALLOW_UNJAILED=1 (recorded
 
 from __future__ import annotations
 
-import ctypes
 import os
-import resource
 import signal
 import subprocess
 import sys
-from collections.abc import Callable, Iterable
+from collections.abc import Iterable
 from dataclasses import dataclass
 from pathlib import Path
 
+from navlab.lab import launcher
 from navlab.sim.errors import NavlabError
 
 #: The bubblewrap binary; NODRIFT_BWRAP overrides it (a missing path simulates a machine without it).
@@ -97,8 +97,8 @@ def _probe(binary: str) -> str | None:
     if not Path(binary).is_file():
         return f"the sandbox binary {binary} does not exist; {fix}"
     try:
-        done = subprocess.run(command(["true"], writable=None, readable=[], hide=[]), capture_output=True,
-                              text=True, timeout=30, preexec_fn=preexec(Limits()), stdin=subprocess.DEVNULL)
+        done = launcher.run(command(["true"], writable=None, readable=[], hide=[]), capture_output=True,
+                            text=True, timeout=30, stdin=subprocess.DEVNULL)
     except (OSError, subprocess.TimeoutExpired) as exc:
         return f"the sandbox {binary} could not start ({exc}); {fix}"
     if done.returncode != 0:
@@ -216,29 +216,20 @@ def _processes_of(uid: int) -> int:
     return n
 
 
-def preexec(limits: Limits) -> Callable[[], None]:
-    """preexec_fn for the bwrap process: the limits (inherited by the jailed process), and SIGKILL when
-    the parent dies. RLIMIT_NPROC counts every process of the (jailed) user, so it is that count + N."""
+def rlimits(limits: Limits) -> dict[str, tuple[int, int]]:
+    """The launcher's resource limits (`navlab.lab.launcher`) for the bwrap process, inherited by the
+    jailed one. RLIMIT_NPROC counts every process of the (jailed) user, so it is that count + N."""
     jailed_uid = NOBODY if os.geteuid() == 0 else os.getuid()
-    nproc = None if limits.processes is None else _processes_of(jailed_uid) + limits.processes
-
-    def run() -> None:
-        if limits.cpu_s is not None:
-            resource.setrlimit(resource.RLIMIT_CPU, (limits.cpu_s, limits.cpu_s + 5))
-        if limits.memory_mb is not None:
-            size = limits.memory_mb * 2**20
-            resource.setrlimit(resource.RLIMIT_AS, (size, size))
-        if nproc is not None:
-            resource.setrlimit(resource.RLIMIT_NPROC, (nproc, nproc))
-        if limits.file_mb is not None:
-            size = limits.file_mb * 2**20
-            resource.setrlimit(resource.RLIMIT_FSIZE, (size, size))
-        try:
-            ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGKILL)  # PR_SET_PDEATHSIG
-        except OSError:
-            pass
-
-    return run
+    out: dict[str, tuple[int, int]] = {}
+    if limits.cpu_s is not None:
+        out["CPU"] = (limits.cpu_s, limits.cpu_s + 5)
+    if limits.memory_mb is not None:
+        out["AS"] = (limits.memory_mb * 2**20,) * 2
+    if limits.processes is not None:
+        out["NPROC"] = (_processes_of(jailed_uid) + limits.processes,) * 2
+    if limits.file_mb is not None:
+        out["FSIZE"] = (limits.file_mb * 2**20,) * 2
+    return out
 
 
 def give_to_jail(path: Path) -> None:

@@ -28,7 +28,7 @@ import time
 from dataclasses import dataclass
 from pathlib import Path
 
-from navlab.lab import sandbox
+from navlab.lab import launcher, sandbox
 from navlab.lab.jobs import slurm
 from navlab.lab.jobs.jailing import EventReader, JailPlan, jail_plan
 from navlab.lab.jobs.queue import Job, JobQueue
@@ -298,7 +298,7 @@ def task_main(lab_root: Path, job_id: str, jail_file: Path | None) -> int:
 
         return runner.main([str(lab_root), job_id])
     described = json.loads(jail_file.read_text())
-    sandbox.preexec(sandbox.Limits(**described["limits"]))()
+    launcher.take_on(sandbox.rlimits(sandbox.Limits(**described["limits"])))
     sys.stdout.flush()
     os.execv(described["argv"][0], described["argv"])
 

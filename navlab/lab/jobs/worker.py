@@ -19,10 +19,10 @@ import time
 from pathlib import Path
 from typing import Protocol
 
-from navlab.lab import report_sweep, sandbox
+from navlab.lab import launcher, report_sweep, sandbox
 from navlab.lab.jobs.queue import Job, JobQueue
 from navlab.lab.jobs.jailing import EventReader, JailPlan, jail_plan
-from navlab.lab.processes import child_env, die_with_parent
+from navlab.lab.processes import child_env
 from navlab.sim.cli_style import ArgumentParser
 
 log = logging.getLogger("navlab.worker")
@@ -44,20 +44,20 @@ class LocalBackend:
         env = child_env(**({"CUDA_VISIBLE_DEVICES": device} if device is not None else {}))
         log_path.parent.mkdir(parents=True, exist_ok=True)
         argv = [sys.executable, "-m", "navlab.lab.jobs.runner", str(lab_root), job.id]
-        preexec = die_with_parent
+        limits = None
         if jail is not None:
             run_dir = log_path.parent
             argv = sandbox.command([sys.executable, "-m", "navlab.lab.jobs.runner", "--jailed", str(run_dir)],
                                    writable=run_dir, readable=jail.readable, hide=[lab_root])
-            preexec = sandbox.preexec(jail.limits)
+            limits = sandbox.rlimits(jail.limits)
         # The job runs in its run directory (the log's folder): whatever it writes stays in the lab.
         # Never through a link: an earlier jailed attempt may have planted one to a file of its choosing.
         fd = os.open(log_path, os.O_WRONLY | os.O_APPEND | os.O_CREAT | os.O_NOFOLLOW, 0o644)
         with os.fdopen(fd, "ab") as out:
             if jail is not None:
                 sandbox.give_to_jail(log_path.parent)
-            return subprocess.Popen(argv, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT, env=env,
-                                    cwd=log_path.parent, start_new_session=True, preexec_fn=preexec)
+            return launcher.popen(argv, limits=limits, stdin=subprocess.DEVNULL, stdout=out, stderr=subprocess.STDOUT,
+                                  env=env, cwd=log_path.parent, start_new_session=True)
 
     def poll(self, handle: subprocess.Popen) -> int | None:
         return handle.poll()
