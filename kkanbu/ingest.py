@@ -54,20 +54,40 @@ def deterministic_extract(profile: ProfileRecords, document: str, max_nodes: int
     return {"nodes": nodes, "edges": []}, skipped
 
 
-def ingest(profile: ProfileRecords, document: str, title: str = "", llm: Any = None,
-           max_nodes: int = 12) -> ProposalResult:
-    profile.require_writable("ingest")
+def _prepared(profile: ProfileRecords, document: str, title: str, max_nodes: int):
+    """The checked document and title, the deterministic extraction (the chain's fallback) and what it skipped."""
     document = V.question(document, "document", V.MAX_DOCUMENT_BYTES)
     title = V.text(title or "untitled", "title", 200)
     if not isinstance(max_nodes, int) or not 1 <= max_nodes <= 50:
         raise InvalidQuestionError(f"max_nodes {max_nodes!r} must be an integer in 1..50")
     fallback, skipped = deterministic_extract(profile, document, max_nodes)
-    if not fallback["nodes"]:
-        return ProposalResult(profile=profile.name, nodes=[], edges=[], generator="deterministic",
-                              attempts=[], skipped=skipped or ["no sentence carries a stance cue"])
-    req = GenerationRequest(purpose="ingest", system=DISTILL_SYSTEM.replace(
+    return document, title, fallback, skipped
+
+
+def _request(document: str, title: str) -> GenerationRequest:
+    return GenerationRequest(purpose="ingest", system=DISTILL_SYSTEM.replace(
         "Distil the interview", "Extract from the document the researcher's stances, as"),
         messages=({"role": "user", "content": f"# Document: {title}\n{document}"},),
         expected_keys=("nodes", "edges"), max_tokens=1200)
-    res = propose_via_chain(profile, req, fallback, f"kkanbu_ingest:{title}", {"document": title}, llm)
+
+
+def ingest_request(profile: ProfileRecords, document: str, title: str = "",
+                   max_nodes: int = 12) -> GenerationRequest | None:
+    """The ``GenerationRequest`` the next ``ingest`` of `document` would send; None where it sends
+    none (no sentence carries a stance cue). For a server that samples the client's LLM before the
+    tool body runs; pass the reply back as ``llm=PresampledGenerator(text, request_digest=request.digest())``.
+    Writes nothing."""
+    document, title, fallback, _ = _prepared(profile, document, title, max_nodes)
+    return _request(document, title) if fallback["nodes"] else None
+
+
+def ingest(profile: ProfileRecords, document: str, title: str = "", llm: Any = None,
+           max_nodes: int = 12) -> ProposalResult:
+    profile.require_writable("ingest")
+    document, title, fallback, skipped = _prepared(profile, document, title, max_nodes)
+    if not fallback["nodes"]:
+        return ProposalResult(profile=profile.name, nodes=[], edges=[], generator="deterministic",
+                              attempts=[], skipped=skipped or ["no sentence carries a stance cue"])
+    res = propose_via_chain(profile, _request(document, title), fallback, f"kkanbu_ingest:{title}",
+                            {"document": title}, llm)
     return res.model_copy(update={"skipped": skipped})

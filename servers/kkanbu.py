@@ -1,6 +1,6 @@
 """kkanbu: the research-taste oracle, as MCP tools over `kkanbu.KkanbuStore`.
 
-`kkanbu_answer` and `kkanbu_curious` sample the client's own LLM when the client declares sampling,
+`kkanbu_answer`, `kkanbu_curious` and `kkanbu_ingest` sample the client's own LLM when the client declares sampling,
 in both protocol eras (a `Resolve` parameter builds the prompt before the tool body runs); otherwise
 the library's chain answers (a configured OpenAI-compatible endpoint, then the deterministic grounded answerer).
 Started with ``--frozen SNAPSHOT`` the server answers from that snapshot and refuses every
@@ -18,6 +18,7 @@ from mcp.server.mcpserver.exceptions import ToolError
 from pydantic import BaseModel, Field
 
 from kkanbu.curious import curious_request
+from kkanbu.ingest import ingest_request
 from kkanbu.errors import KkanbuError
 from kkanbu.example import load_example
 from kkanbu.llm import PresampledGenerator
@@ -248,13 +249,31 @@ def build(config: ServerConfig) -> NodriftServer:
         """Accept or reject pending proposals (from interviews, ingest, distillation); nothing enters unratified."""
         return await off_loop(lambda: oracle.learning().ratify(accept, reject, confidence or {}))
 
+    async def sample_ingest(document: str, ctx: Context, title: str = "", max_nodes: int = 12) -> Sample | None:
+        # The extraction sampled from the client's LLM, as for answers; none where ingest asks no LLM.
+        if not _sampling_declared(ctx):
+            return None
+        try:
+            request = await off_loop(ingest_request, oracle.learning(), document, title, max_nodes)
+        except (KkanbuError, ToolError):
+            return None  # the tool body raises the same error with its message
+        return None if request is None else _sample(request)
+
     @server.tool(title="Ingest a document")
     async def kkanbu_ingest(document: Annotated[str, Field(min_length=1, description="the text or Markdown")],
                             title: Annotated[str, Field(max_length=300, description="the document's title")] = "",
                             max_nodes: Annotated[int, Field(ge=1, le=50, description=(
-                                "at most this many proposals"))] = 12) -> ProposalResult:
+                                "at most this many proposals"))] = 12,
+                            llm: Annotated[types.CreateMessageResult | None, Resolve(sample_ingest)] = None,
+                            ) -> ProposalResult:
         """Extract candidate stances from a text or Markdown document as pending proposals to ratify."""
-        return await off_loop(lambda: oracle.learning().ingest(document, title=title, max_nodes=max_nodes))
+        def run() -> ProposalResult:
+            profile = oracle.learning()
+            request = ingest_request(profile, document, title, max_nodes) if llm is not None else None
+            return profile.ingest(document, title=title, max_nodes=max_nodes,
+                                  llm=_presampled(llm, request.digest() if request else None))
+
+        return await off_loop(run)
 
     @server.tool(destructive=True, title="Revise or retract a node")
     async def kkanbu_correct(
