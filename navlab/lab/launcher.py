@@ -10,8 +10,9 @@ session and its exit status are the command's).
 
     python -I -S launcher.py PARENT_PID LIMITS COMMAND...      (LIMITS: "CPU=60:65,AS=4294967296:4294967296")
 
-Standard library only, and little of it: it runs by path, isolated and without site (``-I -S``), so it
-costs the command a few milliseconds, not the ~40 ms of a full interpreter start.
+Standard library only, and little of it: it runs by path, isolated and without site (``-I -S``). On
+the 2-core CI machine it adds ~22 ms to a child's start (a bare ``python -I -S`` is ~15 ms of that;
+`benchmarks/sandbox_overhead.py`'s first row).
 """
 
 from __future__ import annotations
@@ -19,17 +20,16 @@ from __future__ import annotations
 import ctypes
 import os
 import resource
-import signal
 import sys
-from collections.abc import Mapping, Sequence
 
 PATH = os.path.realpath(__file__)
-PR_SET_PDEATHSIG = 1
+# Linux's numbers, written out: importing `signal` (its enums) costs the launcher's start a third more.
+PR_SET_PDEATHSIG, SIGKILL = 1, 9
 #: The exit status when the command could not start (as a shell's "command not found").
 CANNOT_RUN = 127
 
 
-def command(argv: Sequence[str], limits: Mapping[str, tuple[int, int]] | None = None) -> list[str]:
+def command(argv: list[str], limits: dict[str, tuple[int, int]] | None = None) -> list[str]:
     """`argv` behind the launcher: SIGKILLed when this process dies, under `limits` ({"CPU": (soft,
     hard), ...}, the ``resource.RLIMIT_*`` names without the prefix)."""
     text = ",".join(f"{name}={soft}:{hard}" for name, (soft, hard) in (limits or {}).items())
@@ -45,14 +45,14 @@ def interpreter() -> str | None:
     return "/proc/self/exe"
 
 
-def popen(argv: Sequence[str], *, limits: Mapping[str, tuple[int, int]] | None = None, **kwargs):
+def popen(argv: list[str], *, limits: dict[str, tuple[int, int]] | None = None, **kwargs):
     """``subprocess.Popen(argv, **kwargs)`` through the launcher."""
     import subprocess  # the parent's side only: the launcher itself never imports it
 
     return subprocess.Popen(command(argv, limits), executable=interpreter(), **kwargs)
 
 
-def run(argv: Sequence[str], *, limits: Mapping[str, tuple[int, int]] | None = None, **kwargs):
+def run(argv: list[str], *, limits: dict[str, tuple[int, int]] | None = None, **kwargs):
     """``subprocess.run(argv, **kwargs)`` through the launcher."""
     import subprocess
 
@@ -69,12 +69,12 @@ def parse(text: str) -> dict[str, tuple[int, int]]:
     return out
 
 
-def take_on(limits: Mapping[str, Sequence[int]]) -> None:
+def take_on(limits: dict[str, tuple[int, int]]) -> None:
     """Set `limits` and the parent-death signal (SIGKILL) on this process, for the command it execs next."""
     for name, (soft, hard) in limits.items():
         resource.setrlimit(getattr(resource, f"RLIMIT_{name}"), (soft, hard))
     try:
-        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, signal.SIGKILL)
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(PR_SET_PDEATHSIG, SIGKILL)
     except OSError:  # not Linux: no parent-death signal here
         pass
 
