@@ -57,8 +57,7 @@ from typing import Any
 
 from mcp import Client, StdioServerParameters
 
-from navlab.lab import streams
-from navlab.lab import launcher
+from navlab.lab import launcher, streams
 from navlab.lab.processes import child_env, stop_all
 from servers import loop_text
 from servers.agents import batch_tasks as tasks
