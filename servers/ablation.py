@@ -124,21 +124,23 @@ def _prepare_labs(cfg: AblationConfig) -> dict[str, str | None]:
 
 def _anchor_profile(lab: Path, stream: str) -> tuple[dict | None, bool]:
     """The stream's anchor profile in `lab` (None: not set yet), and whether this lab measured it itself."""
-    from cards.errors import UnknownCard
+    from cards.errors import UnknownCard, UnknownStream
     from cards.lab_store import open_lab_store
-    from servers.loop import lab_anchor
 
-    anchor = lab_anchor(lab, stream)
-    if anchor is None:
-        return None, False
     store = open_lab_store(lab)
     try:
-        measured = bool(store.get(f"{stream}-anchor").results.seeds)
-    except UnknownCard:  # the other arm's copy: no anchor card here
-        measured = False
+        anchor = store.get_stream(stream).anchor
+        if anchor is None:
+            return None, False
+        try:
+            measured = bool(store.get(f"{stream}-anchor").results.seeds)
+        except UnknownCard:  # the other arm's copy: no anchor card here
+            measured = False
+        return {str(k): v for k, v in anchor.profile.items()}, measured
+    except UnknownStream:
+        return None, False
     finally:
         store.close()
-    return {str(k): v for k, v in anchor.profile.items()}, measured
 
 
 def _run_batch(cfg: AblationConfig, arm: str, stream: str, batch: int, previous: str | None,
