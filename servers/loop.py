@@ -207,6 +207,13 @@ class Loop:
     def say(self, text: str) -> None:
         self.cfg.say(f"[loop {time.strftime('%H:%M:%S')}] {text}")
 
+    def stuck(self, worker: subprocess.Popen) -> None:
+        """The stop's clean-up did not finish in STOP_GRACE_S (a server that does not close): say so, stop
+        the worker, exit 130 as a stop does."""
+        self.say(f"stopping: the clean-up did not finish in {STOP_GRACE_S:.0f} s; stopping the worker and exiting")
+        stop_all([worker])
+        os._exit(130)
+
     async def ask_kkanbu(self, agent: Agent, question: str, **extra) -> dict | None:
         if not self.kkanbu:
             return None
@@ -257,7 +264,7 @@ class Loop:
                                     cwd=self.cfg.lab, env=child_env(), stdin=subprocess.DEVNULL, stdout=subprocess.DEVNULL,
                                     stderr=open(self.cfg.lab / "worker.log", "ab"))
             stack.callback(stop_all, [worker])
-            stack.enter_context(stop_on_signals(lambda: (stop_all([worker]), os._exit(130))))
+            stack.enter_context(stop_on_signals(lambda: self.stuck(worker)))
             agents = {role: Agent(role, self.cfg, stack, self.record) for role in self.manifest.roles}
             try:
                 await self.ensure_stream(agents["operator"])

@@ -62,3 +62,38 @@ def test_a_signalled_demo_stops_its_worker_and_the_running_job(tmp_path, sig):
     jobs, _ = JobQueue(tmp_path / "lab").list()
     assert "running" not in {j.state for j in jobs}
     assert any(j.state == "failed" and "stopped before the job ended" in j.error for j in jobs)  # for a relaunch
+
+
+STOPPED_RUN = """
+import asyncio, os, signal, sys, time
+from servers import loop
+
+loop.STOP_GRACE_S = 0.5
+
+async def main():
+    with loop.stop_on_signals(lambda: (print("stuck", file=sys.stderr, flush=True), os._exit(130))):
+        os.kill(os.getpid(), signal.SIGTERM)
+        try:
+            await asyncio.sleep(60)
+        except asyncio.CancelledError:
+            time.sleep(float(sys.argv[1]))  # the clean-up, blocking as a server that does not close
+            raise
+
+try:
+    asyncio.run(main())
+except asyncio.CancelledError:
+    time.sleep(1)  # past the grace: a watchdog left running would fire here
+    sys.exit(3)
+"""
+
+
+@pytest.mark.parametrize("cleanup_s, code, stuck", [(0.0, 3, False), (60.0, 130, True)])
+def test_a_stop_whose_clean_up_hangs_still_ends(cleanup_s, code, stuck):
+    """SIGTERM cancels the run; a clean-up that finishes ends it with no watchdog left, one that hangs is
+    cut off after the grace period by `on_stuck` (the loop's stops its worker and exits 130)."""
+    t = time.monotonic()
+    done = subprocess.run([sys.executable, "-c", STOPPED_RUN, str(cleanup_s)], cwd=ROOT, capture_output=True,
+                          text=True, timeout=30, env={**os.environ, "PYTHONPATH": str(ROOT)})
+    assert done.returncode == code, done.stderr[-2000:]
+    assert ("stuck" in done.stderr) == stuck
+    assert time.monotonic() - t < 20
