@@ -24,7 +24,7 @@ from pydantic import BaseModel, Field
 
 from cards.errors import CardsError
 from cards.lab_store import open_lab_store
-from navlab.lab import components
+from navlab.lab import components, launcher
 from navlab.lab import plugin_api
 from navlab.lab import diagnostics  # noqa: F401  (registers the built-in diagnostics; imports no JAX)
 from navlab.lab.anchors import STREAMS, anchor_config
@@ -32,7 +32,6 @@ from navlab.lab.envelope import EnvelopeReport
 from navlab.sim.errors import NavlabError
 from navlab.lab.jobs import Job, slurm
 from navlab.lab.jobs.queue import Artefact, Progress, start_reaper
-from navlab.lab import launcher
 from navlab.lab.processes import child_env, stop_all
 from navlab.lab.service import Launched, NavLab
 from navlab.lab.review import ApprovalStatus, Review

@@ -84,11 +84,9 @@ def main(argv: list[str]) -> int:
     take_on(limits)
     if os.getppid() != parent:  # the parent died before the signal was set: nothing would stop us
         return CANNOT_RUN
-    executable = cmd[0]
-    if executable == sys.executable and interpreter():
-        executable = interpreter()
+    own = interpreter() if cmd[0] == sys.executable else None
     try:
-        os.execvp(executable, cmd)
+        os.execvp(own or cmd[0], cmd)
     except OSError as exc:
         sys.stderr.write(f"nodrift launcher: cannot run {cmd[0]}: {exc}\n")
     return CANNOT_RUN
