@@ -50,7 +50,8 @@ from benchmarks.machine import machine  # noqa: E402
 #: The held-out evaluation set's forest seed (the pinned sweep's is navlab.sim.sweep.EVAL_SEED).
 HELDOUT_SEED = 20261215
 #: The paper's composite per paradigm (its anchor table); DAgger has no row there.
-PAPER = {"pil-control": 78.72, "pil-control-strafe-brake": 90.96, "pil-trajectory": 63.39,
+PAPER = {"pil-control": 78.72, "pil-control-strafe-brake": 90.96, "pil-control-strafe-brake-vy": 90.96,
+         "pil-trajectory": 63.39,
          "pil-trajectory-clean": 63.39, "iql": 62.98, "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83,
          "dagger": None, "dagger-clean": None}
 #: paradigm -> (the lab's anchor stream, dataset overrides). The ``-clean`` rows train an anchor on clean
@@ -59,8 +60,12 @@ _CLEAN = {"action_noise": (0.0, 0.0, 0.0)}
 #: The paper's headline design: the strafe-and-brake layer on the expert, demonstrations regenerated. The
 #: layer is the lab's example plugin (navlab/lab/examples/plugins/strafe_brake.py), loaded as a card's is.
 _STRAFE_BRAKE = {"expert_layers": [{"name": "strafe-brake", "params": {"within": 1.0}}]}
+#: The same with DART noise on vy too: the anchors' noise leaves vy at 0 because the built-in expert never
+#: strafes, so with the layer the student's own lateral errors reach states no demonstration covers.
+_STRAFE_BRAKE_VY = {**_STRAFE_BRAKE, "action_noise": (0.3, 0.2, 0.5)}
 EXAMPLE_PLUGINS = ROOT / "navlab" / "lab" / "examples" / "plugins"
 PARADIGMS = {"pil-control": ("pil-control", {}), "pil-control-strafe-brake": ("pil-control", _STRAFE_BRAKE),
+             "pil-control-strafe-brake-vy": ("pil-control", _STRAFE_BRAKE_VY),
              "pil-trajectory": ("pil-trajectory", {}),
              "pil-trajectory-clean": ("pil-trajectory", _CLEAN), "iql": ("iql", {}), "iql-clean": ("iql", _CLEAN),
              "ppo": ("ppo", {}), "privileged-ppo": ("ppo-privileged", {}), "dagger": ("dagger", {}),
