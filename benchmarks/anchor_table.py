@@ -9,7 +9,7 @@ PARADIGM: pil-control (DART-noised demonstrations, history 3, expert MAF 0.3), p
 dagger (the same DART data), their -clean rows (clean demonstrations: pil-trajectory-clean, iql-clean,
 dagger-clean), ppo and privileged-ppo (5·10⁸ env steps, 4096 envs per seed at paper scale),
 pil-control-strafe-brake (the paper's design: PIL control on demonstrations regenerated with the example
-strafe-and-brake expert-layer plugin).
+strafe-and-brake expert-layer plugin) and pil-control-strafe-brake-vy (the same with DART noise on vy too).
 Configurations are the lab's anchors (``navlab.lab.anchors``, what a card's ``anchor:<stream>`` parent
 trains), with offline chunks of 10,000 updates at paper scale (one held-out evaluation per chunk,
 patience 20, as ``paper_scale.py``) and PPO's envs raised to 4096.
@@ -413,7 +413,9 @@ def print_table(records: list[dict]) -> None:
     for r in records:
         p, h, tm = r["pinned"], r["heldout"], r["timing"]
         b = r.get("baseline")
-        ratio = f"{b['wall_ratio']:.2f}× (goal ≤ {b.get('goal_ratio', 1.5)}×)" if b else "—"
+        # per chunk is the fair figure when --budget-s stopped either program (the wall counts both compiles)
+        per_chunk = f"per chunk {b['chunk_cost_ratio']:.2f}×, " if b and b.get("chunk_cost_ratio") else ""
+        ratio = f"{per_chunk}wall {b['wall_ratio']:.2f}× (goal ≤ {b.get('goal_ratio', 1.5)}×)" if b else "—"
         compile_s = f"{tm['compile_s']:.0f}" if tm.get("compile_s") is not None else "—"
         paper = f"{r['paper']:.2f}" if r["paper"] is not None else "—"
         print(f"| {row_name(r)} | {len(r['seeds'])} | {_ms(p)} | {_ci(p['bootstrap_ci'])} | {_ms(h)} | "

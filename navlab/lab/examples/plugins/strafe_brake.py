@@ -3,7 +3,9 @@
 When the nearest tree is close and ahead, the expert brakes (vx scaled down) and strafes (vy) away
 from it, so the demonstrations carry lateral velocity the student can learn. Copy into a workspace's
 plugins/ and add it to the card's dataset (the card then regenerates its demonstrations):
-``dataset.expert_layers = [{name = "strafe-brake", params = {within = 1.0}}]``.
+``dataset.expert_layers = [{name = "strafe-brake", params = {within = 1.0}}]``. Give vy DART noise too
+(``dataset.action_noise = [0.3, 0.2, 0.5]``): the anchors keep it at 0 because the built-in expert never
+strafes, and at paper scale the student of this layer's data then fell 11.7 points (benchmarks/README.md).
 """
 
 import jax.numpy as jnp
