@@ -51,9 +51,8 @@ from benchmarks.machine import machine  # noqa: E402
 HELDOUT_SEED = 20261215
 #: The paper's composite per paradigm (its anchor table); DAgger has no row there.
 PAPER = {"pil-control": 78.72, "pil-control-strafe-brake": 90.96, "pil-control-strafe-brake-vy": 90.96,
-         "pil-trajectory": 63.39,
-         "pil-trajectory-clean": 63.39, "iql": 62.98, "iql-clean": 62.98, "ppo": 83.0, "privileged-ppo": 85.83,
-         "dagger": None, "dagger-clean": None}
+         "pil-trajectory": 63.39, "pil-trajectory-clean": 63.39, "iql": 62.98, "iql-clean": 62.98,
+         "ppo": 83.0, "privileged-ppo": 85.83, "dagger": None, "dagger-clean": None}
 #: paradigm -> (the lab's anchor stream, dataset overrides). The ``-clean`` rows train an anchor on clean
 #: demonstrations instead of its DART-noised ones (the anchors' data before 2026-12-24).
 _CLEAN = {"action_noise": (0.0, 0.0, 0.0)}
