@@ -60,7 +60,9 @@ _CLEAN = {"action_noise": (0.0, 0.0, 0.0)}
 #: layer is the lab's example plugin (navlab/lab/examples/plugins/strafe_brake.py), loaded as a card's is.
 _STRAFE_BRAKE = {"expert_layers": [{"name": "strafe-brake", "params": {"within": 1.0}}]}
 #: The same with DART noise on vy too: the anchors' noise leaves vy at 0 because the built-in expert never
-#: strafes, so with the layer the student's own lateral errors reach states no demonstration covers.
+#: strafes, so with the layer the student's own lateral errors reach states no demonstration covers. The
+#: anchors' DART_NOISE (navlab/lab/anchors.py) with vy 0.2, written out: this module imports navlab.lab
+#: lazily so that --projection runs where only the numerical stack is installed.
 _STRAFE_BRAKE_VY = {**_STRAFE_BRAKE, "action_noise": (0.3, 0.2, 0.5)}
 EXAMPLE_PLUGINS = ROOT / "navlab" / "lab" / "examples" / "plugins"
 PARADIGMS = {"pil-control": ("pil-control", {}), "pil-control-strafe-brake": ("pil-control", _STRAFE_BRAKE),

@@ -90,7 +90,7 @@ except asyncio.CancelledError:
 @pytest.mark.parametrize("cleanup_s, code, stuck", [(0.0, 3, False), (60.0, 130, True)])
 def test_a_stop_whose_clean_up_hangs_still_ends(cleanup_s, code, stuck):
     """SIGTERM cancels the run; a clean-up that finishes ends it with no watchdog left, one that hangs is
-    cut off after the grace period by `on_stuck` (the loop's stops its worker and exits 130)."""
+    cut off after the grace period by `on_stuck` (the loop's stops its worker and exits 130: `Loop.stuck`)."""
     t = time.monotonic()
     done = subprocess.run([sys.executable, "-c", STOPPED_RUN, str(cleanup_s)], cwd=ROOT, capture_output=True,
                           text=True, timeout=30, env={**os.environ, "PYTHONPATH": str(ROOT)})
